@@ -1,0 +1,1 @@
+"""Pure shared code: wave variables, RBF networks, vehicle models, delay models, metrics."""

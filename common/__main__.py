@@ -1,0 +1,5 @@
+import sys
+
+from wavedrive.common.cli import main
+
+sys.exit(main())

@@ -1,0 +1,1 @@
+"""The delay-injecting Zenoh bridge and the delay-injection experiments."""

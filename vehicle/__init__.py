@@ -1,0 +1,1 @@
+"""The vehicle side: trajectory module, tracking controllers, actuator backends, the vehicle process."""

@@ -1,0 +1,1 @@
+"""Tracking controllers behind one step interface (see `base.py`)."""
