@@ -1,0 +1,240 @@
+"""The paper's adaptive RBFN tracking controllers (§II-C).
+
+Longitudinal (equ:hatf, equ:longctllaw, equ:laonglaw), E1 = [e1, ė1]::
+
+    f̂   = W1ᵀ h(E1)
+    F_c = 2/(1 + cos δ) (M v̇_xd + f̂ - k_p1 e1 - k_d1 ė1)
+    Ẇ1  = -γ h(E1) E1ᵀ P1 B,      B = [0, 1/M]ᵀ
+
+With e1 = actual - desired along-track position, the ideal closed loop is
+Ė1 = A1 E1 - B W̃1ᵀ h with
+
+    A1 = [[0, 1], [-k_p1/M, -k_d1/M]] = [[0, 1], [-ω1², -2 ζ1 ω1]]
+
+i.e. the gains are set by a natural frequency ω1 and damping ζ1 (k_p1 = M ω1²,
+k_d1 = 2 ζ1 ω1 M), and P1 solves A1ᵀP1 + P1A1 = -Q1.
+
+Lateral (equ:hatg, equ:latctllaw, equ:laterallawa), E2 = [e2, ė2, e3, ė3]::
+
+    ĝ   = W2ᵀ h(E2)
+    δ_c = D† ([a_yd; ṙ_d] - H[v_y; r] - ĝ) - k_p2 e2 - k_d2 ė2 - k_p3 e3 - k_d3 ė3
+    Ẇ2  = η h(E2) E2ᵀ P2 L D D†
+
+D† = Dᵀ/(DᵀD) is the pseudo-inverse of D (equ:ddddd). The factor D D† (the
+projection onto span D) is ours: one steering input can only cancel the part of
+ĝ along D (only D†ĝ reaches δ_c), and with the paper's law as printed the
+weights drift without bound along the null space of D† — in the bank test ĝ grew
+to (-9, +14) m/s², (rad/s²) while D†ĝ, and so the compensation, stayed near zero.
+Projected, the same Lyapunov argument holds for the matched part of the
+uncertainty and the weights stay bounded. The heading error e3 feeds back
+(k_p3) but is left out of the adaptation signal E2ᵀP2L: a car that holds a
+lane on a banked road or in a cross-wind must crab (e3 ≠ 0 in steady state), so
+adapting on e3 would settle with a lateral offset; adapting on (e2, ė2, ė3) drives
+the lane error itself to zero. The nominal linear part
+H[v_y; r] (equ:aaaaaa1, known from the vehicle's parameters) is fed forward,
+so ĝ estimates what the linear model misses: tyre saturation, the bank force
+F_β and parameter error. L maps ĝ = [ĝ_y, ĝ_ψ] into the ë2 and ë3 rows:
+L = [[0,0],[1,0],[0,0],[0,1]]. (The paper prints L = [[0,0,0,1],[0,1,0,0]]ᵀ,
+which would feed the lateral component into the yaw row and contradicts the
+ordering of [Ÿ_d; φ̈_d] in equ:latctllaw; we use the consistent ordering.)
+
+A2 is the closed loop of the path-coordinate error model (Rajamani 2012 eq.
+2.45) under the PD gains, A2(v_x) = A(v_x) - B1 K, K = [k_p2, k_d2, k_p3, k_d3].
+It depends on speed, so P2 (A2ᵀP2 + P2A2 = -Q2) is precomputed on a speed grid
+and looked up; the default gains keep A2 Hurwitz over the whole grid (checked at
+construction).
+
+Adaptation is frozen while the actuator saturates (anti-windup), and the RBF
+inputs are clipped to the operating box; both are standard practice the paper
+leaves implicit. Actuator limits are enforced by saturation (§III-A).
+"""
+
+from __future__ import annotations
+
+import math
+
+import msgspec
+import numpy as np
+from scipy.linalg import solve_continuous_lyapunov
+
+from wavedrive.common.lateral import D_vector, error_model
+from wavedrive.common.params import VehicleParams
+from wavedrive.common.rbfn import GridSpec, RBFGrid
+from wavedrive.common.signals import Command, Measurement, Reference
+from wavedrive.vehicle.controllers.base import wrap
+
+
+class RbfnConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Design parameters of the RBFN controllers (defaults per preset: :func:`default_config`).
+
+    long_omega [rad/s], long_zeta [-]: longitudinal closed-loop natural frequency
+    and damping (k_p1 = M ω², k_d1 = 2ζωM). gamma_n [-]: normalised adaptation
+    gain, γ = gamma_n · M². long_box: half-widths of the E1 operating box
+    ([m, m/s]); long_n: centers per dimension.
+    K: lateral PD gains [k_p2 rad/m, k_d2 rad s/m, k_p3 rad/rad, k_d3 rad s/rad].
+    eta [-]: lateral adaptation gain. lat_box: half-widths of the E2 box
+    ([m, m/s, rad, rad/s]); lat_n: centers per dimension. rho: width overlap.
+    """
+
+    long_omega: float = 1.0
+    long_zeta: float = 1.0
+    gamma_n: float = 15.0
+    long_box: tuple[float, float] = (4.0, 2.0)
+    long_n: tuple[int, int] = (5, 5)
+    K: tuple[float, float, float, float] = (0.1, 0.05, 1.0, 0.1)
+    eta: float = 30.0
+    lat_box: tuple[float, float, float, float] = (1.0, 1.0, 0.1, 0.2)
+    lat_n: tuple[int, int, int, int] = (3, 3, 3, 3)
+    rho: float = 0.5
+    feedforward_H: bool = False
+    v_grid_max: float = 45.0
+    v_grid_step: float = 1.0
+
+
+def default_config(params: VehicleParams) -> RbfnConfig:
+    """The fixed design used for every experiment with this preset."""
+    if params.name == "scale":
+        return RbfnConfig(
+            long_box=(0.4, 0.4), K=(2.0, 0.4, 1.5, 0.05), lat_box=(0.2, 0.3, 0.1, 0.3),
+            v_grid_max=4.0, v_grid_step=0.1,
+        )
+    return RbfnConfig()
+
+
+class RbfnState:
+    """Explicit controller state: the two weight arrays and the last saturation flags."""
+
+    __slots__ = ("W1", "W2", "sat_F", "sat_d", "f_hat", "g_hat")
+
+    def __init__(self, n1: int, n2: int) -> None:
+        self.W1 = np.zeros(n1)
+        self.W2 = np.zeros((2, n2))  # rows: ĝ_y, ĝ_ψ
+        self.sat_F = False
+        self.sat_d = False
+        self.f_hat = 0.0
+        self.g_hat = (0.0, 0.0)
+
+
+class RbfnController:
+    """Longitudinal + lateral adaptive RBFN controller behind the common step interface."""
+
+    name = "rbfn"
+
+    def __init__(self, params: VehicleParams, dt: float = 0.02, config: RbfnConfig | None = None) -> None:
+        cfg = config or default_config(params)
+        self.p, self.dt, self.cfg = params, dt, cfg
+        m = params.m
+        w, z = cfg.long_omega, cfg.long_zeta
+        self.kp1, self.kd1 = m * w * w, 2.0 * z * w * m
+        self.A1 = np.array([[0.0, 1.0], [-self.kp1 / m, -self.kd1 / m]])
+        self.P1 = solve_continuous_lyapunov(self.A1.T, -np.eye(2))
+        self.B = np.array([0.0, 1.0 / m])
+        self.gamma = cfg.gamma_n * m * m
+        self.grid1 = RBFGrid(GridSpec(tuple(-b for b in cfg.long_box), tuple(cfg.long_box), cfg.long_n, cfg.rho))
+        self.grid2 = RBFGrid(GridSpec(tuple(-b for b in cfg.lat_box), tuple(cfg.lat_box), cfg.lat_n, cfg.rho))
+        # E1ᵀ P1 B = c1 e1 + c2 ė1
+        pb = self.P1 @ self.B
+        self._pb = (float(pb[0]), float(pb[1]))
+        D = D_vector(params)
+        self.D = D
+        self.Dpinv = D / float(D @ D)
+        self.DDp = np.outer(D, self.Dpinv)  # projection onto span(D): what δ can act on
+        self.K = np.array(cfg.K, dtype=float)
+        L = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
+        # P2 L on a speed grid: row i holds the 4x2 matrix at speed v_i.
+        self.v_grid = np.arange(params.v_slip_min, cfg.v_grid_max + 1e-9, cfg.v_grid_step)
+        self.P2L: list[tuple[tuple[float, ...], tuple[float, ...]]] = []
+        self.A2_max_real = -math.inf
+        for v in self.v_grid:
+            A, B1, _ = error_model(params, float(v))
+            A2 = A - np.outer(B1, self.K)
+            lam = float(max(np.linalg.eigvals(A2).real))
+            self.A2_max_real = max(self.A2_max_real, lam)
+            if lam >= 0:
+                raise ValueError(f"RBFN lateral gains {cfg.K} do not make A2 Hurwitz at v = {v:.2f} m/s (max Re λ = {lam:.3g})")
+            P2 = solve_continuous_lyapunov(A2.T, -np.eye(4))
+            PL = P2 @ L @ self.DDp
+            self.P2L.append((tuple(PL[:, 0]), tuple(PL[:, 1])))
+        self._lo1 = tuple(-b for b in cfg.long_box)
+        self._hi1 = tuple(cfg.long_box)
+        self._lo2 = tuple(-b for b in cfg.lat_box)
+        self._hi2 = tuple(cfg.lat_box)
+
+    def init_state(self) -> RbfnState:
+        return RbfnState(self.grid1.size, self.grid2.size)
+
+    def _p2l(self, vx: float):
+        i = int(round((vx - self.p.v_slip_min) / self.cfg.v_grid_step))
+        if i < 0:
+            i = 0
+        elif i >= len(self.P2L):
+            i = len(self.P2L) - 1
+        return self.P2L[i]
+
+    def step(self, state: RbfnState, ref: Reference, meas: Measurement) -> tuple[RbfnState, Command]:
+        p = self.p
+        dt = self.dt
+        # --- tracking errors (base.tracking_errors, inlined for speed) ---
+        c, s = math.cos(ref.psi_d), math.sin(ref.psi_d)
+        dx, dy = meas.X - ref.X_d, meas.Y - ref.Y_d
+        e1 = c * dx + s * dy
+        e2 = -s * dx + c * dy
+        cp, sp = math.cos(meas.psi), math.sin(meas.psi)
+        Vx = meas.vx * cp - meas.vy * sp - (ref.v_xd * c - ref.v_yd * s)
+        Vy = meas.vx * sp + meas.vy * cp - (ref.v_xd * s + ref.v_yd * c)
+        de2 = -s * Vx + c * Vy - ref.r_d * e1
+        de1 = meas.vx - ref.v_xd
+        e3 = wrap(meas.psi - ref.psi_d)
+        de3 = meas.r - ref.r_d
+
+        # --- longitudinal: equ:hatf, equ:longctllaw, equ:laonglaw ---
+        lo, hi = self._lo1, self._hi1
+        h1 = self.grid1.activations((min(max(e1, lo[0]), hi[0]), min(max(de1, lo[1]), hi[1])))
+        W1 = state.W1
+        f_hat = float(W1 @ h1)
+        cd = math.cos(meas.delta)
+        F = 2.0 / (1.0 + cd) * (p.m * ref.a_xd + f_hat - self.kp1 * e1 - self.kd1 * de1)
+        sat_F = F > p.F_max or F < p.F_min
+        if not sat_F:
+            # Ẇ1 = -γ h E1ᵀ P1 B, Euler over one period
+            W1 -= (self.gamma * dt * (self._pb[0] * e1 + self._pb[1] * de1)) * h1
+
+        # --- lateral: equ:hatg, equ:latctllaw, equ:laterallawa ---
+        lo, hi = self._lo2, self._hi2
+        h2 = self.grid2.activations((
+            min(max(e2, lo[0]), hi[0]), min(max(de2, lo[1]), hi[1]),
+            min(max(e3, lo[2]), hi[2]), min(max(de3, lo[3]), hi[3]),
+        ))
+        W2 = state.W2
+        g = W2 @ h2
+        gy, gpsi = float(g[0]), float(g[1])
+        # Nominal H[v_y; r] (equ:aaaaaa1), speed floored like the plant's tyre model.
+        v = meas.vx if meas.vx > p.v_slip_min else p.v_slip_min
+        Cf, Cr, lf, lr, m, Iz = p.C_af, p.C_ar, p.lf, p.lr, p.m, p.Iz
+        if self.cfg.feedforward_H:
+            Hy = -(Cf + Cr) / (m * v) * meas.vy + (-v - (Cf * lf - Cr * lr) / (m * v)) * meas.r
+            Hpsi = -(Cf * lf - Cr * lr) / (Iz * v) * meas.vy - (Cf * lf * lf + Cr * lr * lr) / (Iz * v) * meas.r
+        else:
+            Hy = Hpsi = 0.0
+        K = self.cfg.K
+        Dp = self.Dpinv
+        delta = (Dp[0] * (ref.a_yd - Hy - gy) + Dp[1] * (ref.rdot_d - Hpsi - gpsi)
+                 - K[0] * e2 - K[1] * de2 - K[2] * e3 - K[3] * de3)
+        sat_d = abs(delta) > p.delta_max
+        if not sat_d:
+            col_y, col_psi = self._p2l(meas.vx)
+            # Ẇ2 = η h E2ᵀ P2 L: one scalar per output column
+            sy = col_y[0] * e2 + col_y[1] * de2 + col_y[3] * de3
+            spsi = col_psi[0] * e2 + col_psi[1] * de2 + col_psi[3] * de3
+            k = self.cfg.eta * dt
+            W2[0] += (k * sy) * h2
+            W2[1] += (k * spsi) * h2
+
+        state.sat_F, state.sat_d = sat_F, sat_d
+        state.f_hat, state.g_hat = f_hat, (gy, gpsi)
+        if not (math.isfinite(F) and math.isfinite(delta)):
+            # Never let a non-finite value reach an actuator: coast straight, reset the learning.
+            W1[:] = 0.0
+            W2[:] = 0.0
+            return state, Command(0.0, 0.0)
+        return state, Command(F=min(max(F, p.F_min), p.F_max), delta=min(max(delta, -p.delta_max), p.delta_max))

@@ -1,0 +1,78 @@
+"""The vehicle side of one control period, shared by the simulator and the vehicle process.
+
+    received forward waves u_f --> wave follower (with measured y_f = (v_f, r_f))
+        --> x_f = (F_f, δ̇_f) --> trajectory module --> tracking controller --> Command
+                                                    \\--> backward waves w_f
+
+Pure: the caller passes the measurement and, if it wants the controller's
+execution time, a timer (e.g. ``time.perf_counter_ns``) at construction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+from wavedrive.common.params import VehicleParams
+from wavedrive.common.signals import Command, Measurement, Reference
+from wavedrive.common.wave import WaveChannel
+from wavedrive.operator.core import default_impedances
+from wavedrive.vehicle.controllers import make
+from wavedrive.vehicle.trajectory import Trajectory
+
+
+@dataclass(slots=True)
+class VehicleStep:
+    """Outputs of one period: the command, the backward waves, and diagnostics."""
+
+    cmd: Command
+    w_f: tuple[float, float]
+    ref: Reference
+    x_f: tuple[float, float]
+    controller_us: float = 0.0
+    diag: dict[str, Any] = field(default_factory=dict)
+
+
+class VehicleCore:
+    """Wave follower + trajectory module + tracking controller."""
+
+    def __init__(self, params: VehicleParams, controller_name: str = "rbfn", dt: float = 0.02,
+                 k: tuple[float, float] | None = None, timer: Callable[[], int] | None = None,
+                 controller_options: dict | None = None) -> None:
+        self.p = params
+        self.dt = dt
+        k1, k2 = k or default_impedances(params)
+        self.ch1 = WaveChannel(k1, dt)
+        self.ch2 = WaveChannel(k2, dt)
+        self.traj = Trajectory(params)
+        self.controller = make(controller_name, params, dt, **(controller_options or {}))
+        self.state = self.controller.init_state()
+        self.timer = timer
+        self.last_cmd = Command()
+
+    def reset(self, meas: Measurement) -> None:
+        """Anchor the desired trajectory at the vehicle and restart the controller."""
+        self.traj.reset(meas)
+        self.state = self.controller.init_state()
+        self.last_cmd = Command()
+
+    def steady_u(self, meas: Measurement) -> tuple[float, float]:
+        """The forward waves a leader sends with zero command and matching outputs (used before any wave arrives)."""
+        return meas.vx / self.ch1._s2k, meas.r / self.ch2._s2k
+
+    def step(self, u_f: tuple[float, float] | None, meas: Measurement) -> VehicleStep:
+        if u_f is None:
+            u_f = self.steady_u(meas)
+        F_f, w1 = self.ch1.follower(u_f[0], meas.vx)
+        dd_f, w2 = self.ch2.follower(u_f[1], meas.r)
+        ref = self.traj.step(F_f, dd_f, self.dt)
+        timer = self.timer
+        if timer is not None:
+            t0 = timer()
+            self.state, cmd = self.controller.step(self.state, ref, meas)
+            us = (timer() - t0) / 1000.0
+        else:
+            self.state, cmd = self.controller.step(self.state, ref, meas)
+            us = 0.0
+        self.last_cmd = cmd
+        return VehicleStep(cmd=cmd, w_f=(w1, w2), ref=ref, x_f=(F_f, dd_f), controller_us=us)

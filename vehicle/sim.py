@@ -1,0 +1,234 @@
+"""The deterministic in-process simulator (§III).
+
+Virtual clock, the 20 ms control period, seeded delay lines for the forward (T1)
+and backward (T2) wave channels and for the camera view, the operator model, the
+vehicle core and the 3-DOF plant. Nothing here reads the wall clock except the
+measurement of the controller's execution time t_E (``time.perf_counter_ns``), which
+the simulator uses, as the paper does, to hold the previous command when a step
+overruns the period (zero-order hold on overrun). Unless a controller overruns,
+the same arguments and seed give identical trajectories.
+
+One period k (t = k dt):
+ 1. the operator receives the newest backward wave that has arrived (w_l) and the
+    newest camera view; the driver model (seeing last period's y_l) gives x_l;
+ 2. the wave leader gives u_l (sent, arrives after a draw from the forward delay
+    model) and y_l;
+ 3. the vehicle receives the newest forward wave that has arrived (u_f; an older
+    sample arriving after a newer one is dropped by sequence number), measures
+    y_f = (v, r), runs the wave follower, trajectory module and controller, and
+    sends w_f (arrives after a draw from the backward model);
+ 4. the plant integrates one period with the (held) command and the scenario's
+    disturbances.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from wavedrive.common.delay import DelayModel, parse_delay
+from wavedrive.common.metrics import (LATERAL_BAND_M, SPEED_BAND_KMH, max_dev, max_dev_after_entry,
+                                      percentile, settling_time)
+from wavedrive.common.params import VehicleParams, preset
+from wavedrive.common.plant import Plant
+from wavedrive.common.scenario import Scenario
+from wavedrive.common.signals import Command, Measurement
+from wavedrive.operator.core import OperatorCore
+from wavedrive.operator.driver_model import DriverGains, ScriptedDriver, gains_for_delay
+from wavedrive.vehicle.core import VehicleCore
+
+DT = 0.02
+
+
+class DelayLine:
+    """A channel with per-sample delays and latest-value delivery.
+
+    ``send(t, value)`` schedules a sample to arrive at t + delay; ``receive(t)``
+    returns the newest sample (by sequence) that has arrived by t, or the previous
+    one if nothing newer came (a late, older sample is dropped).
+    """
+
+    __slots__ = ("model", "rng", "heap", "seq", "best", "value", "delays", "dropped")
+
+    def __init__(self, model: DelayModel, rng: np.random.Generator, initial: Any) -> None:
+        self.model, self.rng = model, rng
+        self.heap: list = []
+        self.seq = 0
+        self.best = -1
+        self.value = initial
+        self.delays: list[float] = []
+        self.dropped = 0
+
+    def send(self, t: float, value: Any) -> None:
+        d = self.model.sample(self.rng)
+        self.delays.append(d)
+        heapq.heappush(self.heap, (t + d, self.seq, value))
+        self.seq += 1
+
+    def receive(self, t: float) -> Any:
+        heap = self.heap
+        while heap and heap[0][0] <= t + 1e-12:
+            _, seq, value = heapq.heappop(heap)
+            if seq > self.best:
+                self.best, self.value = seq, value
+            else:
+                self.dropped += 1
+        return self.value
+
+
+@dataclass
+class SimResult:
+    """Traces (numpy arrays, one entry per period) and the scenario's metrics."""
+
+    scenario: Scenario
+    controller: str
+    seed: int
+    t: np.ndarray
+    traces: dict[str, np.ndarray]
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+
+def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams | None = None,
+             delay: str | DelayModel = "gev", delay_back: str | DelayModel | None = None,
+             seed: int = 0, dt: float = DT, driver_gains: DriverGains | None = None,
+             controller_options: dict | None = None, direct: bool = False,
+             record: bool = True) -> SimResult:
+    """Run one scenario in closed loop and compute its metrics.
+
+    ``direct=True`` is direct teleoperation: the operator's commands go straight to
+    the actuators (F_c = F_l, δ_c = δ_l, delayed by T1), no wave channel, no tracking
+    controller.
+    """
+    p = params or preset("full")
+    fwd_model = parse_delay(delay) if isinstance(delay, str) else delay
+    if delay_back is None:
+        back_model = parse_delay(delay) if isinstance(delay, str) else delay
+    else:
+        back_model = parse_delay(delay_back) if isinstance(delay_back, str) else delay_back
+    ss = np.random.SeedSequence(seed)
+    r_fwd, r_back, r_view = (np.random.default_rng(s) for s in ss.spawn(3))
+    view_model = back_model
+
+    plant = Plant.at_speed(p, scenario.v0)
+    meas0 = plant.measurement()
+    op = OperatorCore(p, dt=dt)
+    veh = VehicleCore(p, controller, dt, timer=time.perf_counter_ns, controller_options=controller_options)
+    veh.reset(meas0)
+    if driver_gains is None:
+        driver_gains = gains_for_delay((fwd_model.median_ms() + back_model.median_ms()) / 1000.0)
+    driver = ScriptedDriver(scenario, p, dt, driver_gains)
+    y0 = (meas0.vx, meas0.r)
+    w0 = op.steady_waves(y0)
+    u0 = veh.steady_u(meas0)
+    fwd = DelayLine(fwd_model, r_fwd, (0.0, 0.0) if direct else u0)
+    back = DelayLine(back_model, r_back, w0)
+    view = DelayLine(view_model, r_view, meas0)
+
+    n = int(round(scenario.duration / dt))
+    cols = ("v", "vd", "X", "Y", "psi", "Xd", "Yd", "F", "delta", "e1", "e2", "e3", "tE_us",
+            "v_l", "energy", "F_l", "dd_l")
+    tr = {c: np.empty(n) for c in cols} if record else {}
+    tE = np.empty(n)
+    y_l = y0
+    cmd = Command()
+    overruns = 0
+    dd_direct = 0.0
+    energy_min = 0.0
+    period_ns = dt * 1e9
+    for k in range(n):
+        t = k * dt
+        # 1-2. operator
+        w_l = back.receive(t)
+        seen = view.receive(t)
+        meas = plant.measurement()
+        if direct:
+            x_l = driver.step_direct(t, (seen.vx, seen.r), seen)
+            fwd.send(t, x_l)
+            F_l, dd_l = fwd.receive(t)
+            dd_direct = min(max(dd_direct + dd_l * dt, -p.delta_max), p.delta_max)
+            cmd = Command(F_l, dd_direct)
+            us = 0.0
+            y_l = (seen.vx, seen.r)
+            back.send(t, (0.0, 0.0))
+        else:
+            x_l, u_l, y_l = driver.step_wave(t, op, w_l, seen, y_l[0])
+            fwd.send(t, u_l)
+            # 3. vehicle
+            u_f = fwd.receive(t)
+            out = veh.step(u_f, meas)
+            us = out.controller_us
+            if us * 1000.0 <= period_ns:
+                cmd = out.cmd
+            else:
+                overruns += 1  # zero-order hold on overrun: keep the previous command
+            back.send(t, out.w_f)
+        view.send(t, meas)
+        tE[k] = us
+        # 4. plant
+        F_app, d_app = plant.step(cmd, scenario.env(t), dt)
+        stored = op.ch1.E_in + op.ch2.E_in - veh.ch1.E_out - veh.ch2.E_out
+        if stored < energy_min:
+            energy_min = stored
+        if record:
+            ref = veh.traj
+            tr["v"][k] = meas.vx
+            tr["vd"][k] = ref.v
+            tr["X"][k], tr["Y"][k], tr["psi"][k] = meas.X, meas.Y, meas.psi
+            tr["Xd"][k], tr["Yd"][k] = ref.X, ref.Y
+            tr["F"][k], tr["delta"][k] = F_app, d_app
+            tr["e1"][k] = 0.0
+            tr["e2"][k] = meas.Y - scenario.target_y(meas.X)
+            tr["e3"][k] = 0.0
+            tr["tE_us"][k] = us
+            tr["v_l"][k] = y_l[0]
+            tr["energy"][k] = stored
+            tr["F_l"][k], tr["dd_l"][k] = x_l
+    t_arr = np.arange(n) * dt
+    res = SimResult(scenario, "direct" if direct else controller, seed, t_arr, tr)
+    res.metrics = scenario_metrics(res) if record else {}
+    res.metrics.update({
+        "tE_ms": float(np.median(tE)) / 1000.0,
+        "tE_p99_ms": percentile(tE, 99) / 1000.0,
+        "overruns": overruns,
+        "wave_energy_min_J": energy_min,
+        "delay_fwd_ms_p50": percentile(fwd.delays, 50) * 1000.0,
+        "delay_back_ms_p50": percentile(back.delays, 50) * 1000.0,
+        "late_dropped": fwd.dropped + back.dropped,
+        "seed": seed,
+        "controller": res.controller,
+        "preset": p.name,
+    })
+    return res
+
+
+def scenario_metrics(res: SimResult) -> dict[str, Any]:
+    sc = res.scenario
+    t, tr = res.t, res.traces
+    end = sc.duration + 1.0
+    if sc.kind == "longitudinal":
+        err = (tr["v"] - sc.speed) * 3.6
+        band = SPEED_BAND_KMH
+        return {
+            "t1_s": settling_time(t, err, sc.t_ref, sc.t_dist, band),
+            "h1_kmh": max_dev_after_entry(t, err, sc.t_ref, sc.t_dist, band),
+            "t2_s": settling_time(t, err, sc.t_dist, end, band),
+            "h2_kmh": max_dev(t, err, sc.t_dist, end),
+            "speed_kmh": sc.speed * 3.6,
+        }
+    if sc.kind == "lateral":
+        err = tr["Y"] - sc.lane_offset
+        band = LATERAL_BAND_M
+        return {
+            "t1_s": settling_time(t, err, sc.t_ref, sc.t_dist, band),
+            "l1_m": max_dev_after_entry(t, err, sc.t_ref, sc.t_dist, band),
+            "t2_s": settling_time(t, err, sc.t_dist, end, band),
+            "l2_m": max_dev(t, err, sc.t_dist, end),
+            "max_speed_error_kmh": float(np.abs(tr["v"] - sc.speed).max() * 3.6),
+            "speed_kmh": sc.speed * 3.6,
+        }
+    return {}
