@@ -1,0 +1,80 @@
+"""`wavedrive sim SCENARIO`: one scenario in the deterministic simulator."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+from wavedrive.common.delay import DelaySpecError, parse_delay
+
+SCENARIOS = ("longitudinal", "lateral")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", choices=SCENARIOS, help="which of the paper's scenarios to run")
+    p.add_argument("--speed", type=float, default=60.0, metavar="KMH", help="target speed in km/h (default 60)")
+    p.add_argument("--controller", default="rbfn", help="tracking controller (default rbfn)")
+    p.add_argument("--preset", choices=("full", "scale"), default="full", help="vehicle parameter preset")
+    p.add_argument("--delay", default="gev", metavar="SPEC",
+                   help="forward delay: const:MS | gev | gev:xi=..,mu=..,sigma=.. (ms) | uniform:LO,HI | trace:FILE (default gev, median 60 ms)")
+    p.add_argument("--delay-back", default=None, metavar="SPEC", help="backward delay (default: same model as --delay, drawn independently)")
+    p.add_argument("--no-disturbance", action="store_true", help="no slope/wind/bank step")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="simulated seconds (default: the scenario's)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print one JSON object with the metrics")
+
+
+def _clean(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def run(args: argparse.Namespace) -> int:
+    from wavedrive.common import scenario as S
+    from wavedrive.common.params import preset
+    from wavedrive.vehicle.controllers import names
+    from wavedrive.vehicle.sim import simulate
+
+    try:
+        fwd = parse_delay(args.delay)
+        back = parse_delay(args.delay_back) if args.delay_back else parse_delay(args.delay)
+    except DelaySpecError as e:
+        print(f"wavedrive sim: {e}", file=sys.stderr)
+        return 2
+    if args.controller not in names() and args.controller != "direct":
+        print(f"wavedrive sim: unknown controller {args.controller!r}; expected one of {names() + ['direct']}", file=sys.stderr)
+        return 2
+    if not (math.isfinite(args.speed) and 0 < args.speed <= 250):
+        print(f"wavedrive sim: --speed must be in (0, 250] km/h, got {args.speed}", file=sys.stderr)
+        return 2
+    kw = {"disturbance": not args.no_disturbance}
+    if args.duration:
+        kw["duration"] = args.duration
+    sc = S.build(args.scenario, args.speed, **kw)
+    res = simulate(sc, controller=args.controller if args.controller != "direct" else "rbfn",
+                   params=preset(args.preset), delay=fwd, delay_back=back, seed=args.seed,
+                   direct=args.controller == "direct")
+    m = {k: _clean(v) for k, v in res.metrics.items()}
+    m["scenario"] = args.scenario
+    m["delay"] = fwd.spec()
+    m["delay_back"] = back.spec()
+    if args.json:
+        print(json.dumps(m))
+        return 0
+    unit, h = ("km/h", "h") if args.scenario == "longitudinal" else ("m", "l")
+    key1, key2 = (f"{h}1_kmh", f"{h}2_kmh") if h == "h" else ("l1_m", "l2_m")
+
+    def s(v):
+        return "not settled" if v is None else f"{v:.2f} s"
+
+    print(f"{args.scenario} at {args.speed:g} km/h, controller {m['controller']}, preset {m['preset']}, "
+          f"delay {m['delay']} / {m['delay_back']}, seed {args.seed}")
+    print(f"  before the disturbance: settling t1 = {s(m['t1_s'])}, max deviation {h}1 = {m[key1]:.2f} {unit}")
+    print(f"  after  the disturbance: settling t2 = {s(m['t2_s'])}, max deviation {h}2 = {m[key2]:.2f} {unit}")
+    print(f"  controller step t_E: median {m['tE_ms'] * 1000:.1f} us, p99 {m['tE_p99_ms'] * 1000:.1f} us; overruns {m['overruns']}")
+    print(f"  realized delay p50: forward {m['delay_fwd_ms_p50']:.1f} ms, backward {m['delay_back_ms_p50']:.1f} ms; "
+          f"wave channel energy min {m['wave_energy_min_J']:.1f} J")
+    return 0
