@@ -174,6 +174,11 @@ class RbfnController:
     def step(self, state: RbfnState, ref: Reference, meas: Measurement) -> tuple[RbfnState, Command]:
         p = self.p
         dt = self.dt
+        chk = (meas.X + meas.Y + meas.psi + meas.vx + meas.vy + meas.r + meas.delta
+               + ref.X_d + ref.Y_d + ref.psi_d + ref.v_xd + ref.v_yd + ref.r_d + ref.a_xd + ref.a_yd + ref.rdot_d)
+        if chk - chk != 0.0:
+            # A non-finite input (NaN or inf): coast straight, keep the learned weights untouched.
+            return state, Command(0.0, 0.0)
         # --- tracking errors (base.tracking_errors, inlined for speed) ---
         c, s = math.cos(ref.psi_d), math.sin(ref.psi_d)
         dx, dy = meas.X - ref.X_d, meas.Y - ref.Y_d
@@ -233,7 +238,7 @@ class RbfnController:
         state.sat_F, state.sat_d = sat_F, sat_d
         state.f_hat, state.g_hat = f_hat, (gy, gpsi)
         if not (math.isfinite(F) and math.isfinite(delta)):
-            # Never let a non-finite value reach an actuator: coast straight, reset the learning.
+            # Never let a non-finite value reach an actuator: coast straight, restart the learning.
             W1[:] = 0.0
             W2[:] = 0.0
             return state, Command(0.0, 0.0)
