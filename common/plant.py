@@ -46,7 +46,8 @@ State = tuple[float, float, float, float, float, float, float]
 V_EPS = 0.05  # m/s, smooths the sign of rolling resistance through standstill
 
 
-def _pacejka(alpha: float, B: float, C: float, D: float, E: float) -> float:
+def pacejka(alpha: float, B: float, C: float, D: float, E: float) -> float:
+    """Magic-formula lateral force [N] at slip angle alpha [rad] (the plant inlines this)."""
     Ba = B * alpha
     return D * math.sin(C * math.atan(Ba - E * (Ba - math.atan(Ba))))
 
@@ -84,31 +85,40 @@ class Plant:
 
     def derivative(self, s: State, F: float, delta_c: float, env: Environment) -> State:
         """d(state)/dt for force F [N] and steering command delta_c [rad] (both already saturated)."""
-        (m, Iz, lf, lr, Bf, C, Df, E, Br, Dr, kaero, kroll, mg, ks, ddmax, vmin) = self._c
-        _, _, psi, vx, vy, r, delta = s
-        cpsi = math.cos(psi)
-        spsi = math.sin(psi)
+        return self._deriv(s[2], s[3], s[4], s[5], s[6], F, delta_c, *self._env_terms(env), env.wind)
+
+    def _env_terms(self, env: Environment) -> tuple[float, float, float]:
+        """Per-period constants of the disturbance: (rolling factor, gravity along x, gravity along y)."""
+        _, _, _, _, _, _, _, _, _, _, _, kroll, mg, _, _, _ = self._c
+        return kroll * math.cos(env.slope), mg * math.sin(env.slope), mg * math.sin(env.bank)
+
+    def _deriv(self, psi: float, vx: float, vy: float, r: float, delta: float, F: float, delta_c: float,
+               roll: float, gx: float, gy: float, wind: float = 0.0):
+        (m, Iz, lf, lr, Bf, C, Df, E, Br, Dr, kaero, _, _, ks, ddmax, vmin) = self._c
         vden = vx if vx > vmin else vmin
-        alpha_f = delta - math.atan2(vy + lf * r, vden)
-        alpha_r = -math.atan2(vy - lr * r, vden)
-        Fyf = _pacejka(alpha_f, Bf, C, Df, E)
-        Fyr = _pacejka(alpha_r, Br, C, Dr, E)
+        # Pacejka magic formula per axle (inlined: this runs 8 times per control period)
+        Ba = Bf * (delta - math.atan2(vy + lf * r, vden))
+        Fyf = Df * math.sin(C * math.atan(Ba - E * (Ba - math.atan(Ba))))
+        Ba = Br * -math.atan2(vy - lr * r, vden)
+        Fyr = Dr * math.sin(C * math.atan(Ba - E * (Ba - math.atan(Ba))))
         cd = math.cos(delta)
         sd = math.sin(delta)
-        vrel = vx + env.wind
-        F_res = (kroll * math.cos(env.slope) * math.tanh(vx / V_EPS)
-                 + kaero * vrel * abs(vrel) + mg * math.sin(env.slope))
+        vrel = vx + wind
+        F_res = roll * math.tanh(vx / V_EPS) + kaero * vrel * abs(vrel) + gx
         half = 0.5 * F
         lat_f = Fyf * cd + half * sd
-        dvx = (half * (1.0 + cd) - Fyf * sd - F_res) / m + vy * r
-        dvy = (lat_f + Fyr - mg * math.sin(env.bank)) / m - vx * r
-        dr = (lf * lat_f - lr * Fyr) / Iz
         ddelta = ks * (delta_c - delta)
         if ddelta > ddmax:
             ddelta = ddmax
         elif ddelta < -ddmax:
             ddelta = -ddmax
-        return (vx * cpsi - vy * spsi, vx * spsi + vy * cpsi, r, dvx, dvy, dr, ddelta)
+        cpsi = math.cos(psi)
+        spsi = math.sin(psi)
+        return (vx * cpsi - vy * spsi, vx * spsi + vy * cpsi, r,
+                (half * (1.0 + cd) - Fyf * sd - F_res) / m + vy * r,
+                (lat_f + Fyr - gy) / m - vx * r,
+                (lf * lat_f - lr * Fyr) / Iz,
+                ddelta)
 
     def saturate(self, cmd: Command) -> tuple[float, float]:
         """The command the actuators can apply: finite, within force and steering limits.
@@ -131,22 +141,32 @@ class Plant:
             self._sub = dt
         n = self._n
         h = dt / n
-        f = self.derivative
-        s = self.state
+        h2 = 0.5 * h
+        h6 = h / 6.0
+        f = self._deriv
+        roll, gx, gy = self._env_terms(env)
+        w = env.wind
+        X, Y, psi, vx, vy, r, d = self.state
         for _ in range(n):
-            k1 = f(s, F, dc, env)
-            s2 = tuple(a + 0.5 * h * b for a, b in zip(s, k1))
-            k2 = f(s2, F, dc, env)
-            s3 = tuple(a + 0.5 * h * b for a, b in zip(s, k2))
-            k3 = f(s3, F, dc, env)
-            s4 = tuple(a + h * b for a, b in zip(s, k3))
-            k4 = f(s4, F, dc, env)
-            s = tuple(a + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-                      for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4))
-        if s[3] < 0.0 and F <= 0.0:
+            # classic RK4, written out over the seven states
+            a1, b1, c1, d1, e1, f1, g1 = f(psi, vx, vy, r, d, F, dc, roll, gx, gy, w)
+            a2, b2, c2, d2, e2, f2, g2 = f(psi + h2 * c1, vx + h2 * d1, vy + h2 * e1, r + h2 * f1, d + h2 * g1,
+                                           F, dc, roll, gx, gy, w)
+            a3, b3, c3, d3, e3, f3, g3 = f(psi + h2 * c2, vx + h2 * d2, vy + h2 * e2, r + h2 * f2, d + h2 * g2,
+                                           F, dc, roll, gx, gy, w)
+            a4, b4, c4, d4, e4, f4, g4 = f(psi + h * c3, vx + h * d3, vy + h * e3, r + h * f3, d + h * g3,
+                                           F, dc, roll, gx, gy, w)
+            X += h6 * (a1 + 2.0 * (a2 + a3) + a4)
+            Y += h6 * (b1 + 2.0 * (b2 + b3) + b4)
+            psi += h6 * (c1 + 2.0 * (c2 + c3) + c4)
+            vx += h6 * (d1 + 2.0 * (d2 + d3) + d4)
+            vy += h6 * (e1 + 2.0 * (e2 + e3) + e4)
+            r += h6 * (f1 + 2.0 * (f2 + f3) + f4)
+            d += h6 * (g1 + 2.0 * (g2 + g3) + g4)
+        if vx < 0.0 and F <= 0.0:
             # Brakes and rolling resistance stop a car; they never drive it backwards.
-            s = (s[0], s[1], s[2], 0.0, s[4], s[5], s[6])
-        self.state = s  # type: ignore[assignment]
+            vx = 0.0
+        self.state = (X, Y, psi, vx, vy, r, d)
         return F, dc
 
     def measurement(self) -> Measurement:

@@ -49,7 +49,7 @@ class GridSpec:
 class RBFGrid:
     """Gaussian basis on a uniform grid; ``activations(z)`` returns h(z) (a view into a reused buffer)."""
 
-    __slots__ = ("spec", "centers", "widths", "inv_b2", "size", "_z", "_d", "_h")
+    __slots__ = ("spec", "centers", "widths", "inv_b2", "size", "_z", "_d", "_h", "_lo", "_hi")
 
     def __init__(self, spec: GridSpec) -> None:
         self.spec = spec
@@ -63,14 +63,25 @@ class RBFGrid:
         self._z = np.empty(len(spec.n))
         self._d = np.empty_like(self.centers)
         self._h = np.empty(self.size)
+        self._lo = np.array(spec.lo, dtype=float)
+        self._hi = np.array(spec.hi, dtype=float)
 
     @property
     def dim(self) -> int:
         return self.centers.shape[1]
 
+    def activations_clipped(self, z) -> np.ndarray:
+        """h(clip(z, box)): inputs outside the operating box are clipped to its faces."""
+        self._z[:] = z
+        np.clip(self._z, self._lo, self._hi, out=self._z)
+        return self._activations()
+
     def activations(self, z) -> np.ndarray:
         """h(z), shape (size,). The returned array is overwritten by the next call."""
         self._z[:] = z
+        return self._activations()
+
+    def _activations(self) -> np.ndarray:
         d = np.subtract(self.centers, self._z, out=self._d)
         np.multiply(d, d, out=d)
         h = np.dot(d, self.inv_b2, out=self._h)

@@ -2,11 +2,14 @@
 
 Virtual clock, the 20 ms control period, seeded delay lines for the forward (T1)
 and backward (T2) wave channels and for the camera view, the operator model, the
-vehicle core and the 3-DOF plant. Nothing here reads the wall clock except the
-measurement of the controller's execution time t_E (``time.perf_counter_ns``), which
-the simulator uses, as the paper does, to hold the previous command when a step
-overruns the period (zero-order hold on overrun). Unless a controller overruns,
-the same arguments and seed give identical trajectories.
+vehicle core and the 3-DOF plant. Nothing here reads a clock except the
+measurement of the controller's execution time t_E, which the simulator uses, as
+the paper does, to hold the previous command when a step overruns the period
+(zero-order hold on overrun). t_E is the controller's CPU time
+(``time.thread_time_ns``): the cost of the computation, not of the machine being
+busy with something else, so that a loaded machine cannot change a run. Unless a
+controller really needs more CPU time than the period, the same arguments and
+seed give identical trajectories.
 
 One period k (t = k dt):
  1. the operator receives the newest backward wave that has arrived (w_l) and the
@@ -117,7 +120,7 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
     plant = Plant.at_speed(p, scenario.v0)
     meas0 = plant.measurement()
     op = OperatorCore(p, dt=dt)
-    veh = VehicleCore(p, controller, dt, timer=time.perf_counter_ns, controller_options=controller_options)
+    veh = VehicleCore(p, controller, dt, timer=time.thread_time_ns, controller_options=controller_options)
     veh.reset(meas0)
     if driver_gains is None:
         driver_gains = gains_for_delay((fwd_model.median_ms() + back_model.median_ms()) / 1000.0)

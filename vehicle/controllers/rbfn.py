@@ -102,17 +102,26 @@ def default_config(params: VehicleParams) -> RbfnConfig:
 
 
 class RbfnState:
-    """Explicit controller state: the two weight arrays and the last saturation flags."""
+    """Explicit controller state: the weights and the last saturation flags.
 
-    __slots__ = ("W1", "W2", "sat_F", "sat_d", "f_hat", "g_hat")
+    With the projected law every update of W2 is along D†, so W2 = D†ᵀ ⊗ w2 at
+    all times (from W2 = 0): the state stores the single vector w2, and
+    ``W2(ctl)`` rebuilds the paper's (n × 2) matrix exactly.
+    """
+
+    __slots__ = ("W1", "w2", "sat_F", "sat_d", "f_hat", "g_hat")
 
     def __init__(self, n1: int, n2: int) -> None:
         self.W1 = np.zeros(n1)
-        self.W2 = np.zeros((2, n2))  # rows: ĝ_y, ĝ_ψ
+        self.w2 = np.zeros(n2)
         self.sat_F = False
         self.sat_d = False
         self.f_hat = 0.0
         self.g_hat = (0.0, 0.0)
+
+    def W2(self, ctl: "RbfnController") -> np.ndarray:
+        """The lateral weight matrix W2 (n × 2), columns for ĝ_y and ĝ_ψ."""
+        return np.outer(self.w2, ctl.Dpinv)
 
 
 class RbfnController:
@@ -138,12 +147,12 @@ class RbfnController:
         D = D_vector(params)
         self.D = D
         self.Dpinv = D / float(D @ D)
-        self.DDp = np.outer(D, self.Dpinv)  # projection onto span(D): what δ can act on
         self.K = np.array(cfg.K, dtype=float)
         L = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
-        # P2 L on a speed grid: row i holds the 4x2 matrix at speed v_i.
+        self.L = L
+        # E2ᵀ P2 L D D† = (E2ᵀ P2 L D) D†: the scalar row c = P2 L D on a speed grid.
         self.v_grid = np.arange(params.v_slip_min, cfg.v_grid_max + 1e-9, cfg.v_grid_step)
-        self.P2L: list[tuple[tuple[float, ...], tuple[float, ...]]] = []
+        self.P2LD: list[tuple[float, float, float, float]] = []
         self.A2_max_real = -math.inf
         for v in self.v_grid:
             A, B1, _ = error_model(params, float(v))
@@ -153,23 +162,19 @@ class RbfnController:
             if lam >= 0:
                 raise ValueError(f"RBFN lateral gains {cfg.K} do not make A2 Hurwitz at v = {v:.2f} m/s (max Re λ = {lam:.3g})")
             P2 = solve_continuous_lyapunov(A2.T, -np.eye(4))
-            PL = P2 @ L @ self.DDp
-            self.P2L.append((tuple(PL[:, 0]), tuple(PL[:, 1])))
-        self._lo1 = tuple(-b for b in cfg.long_box)
-        self._hi1 = tuple(cfg.long_box)
-        self._lo2 = tuple(-b for b in cfg.lat_box)
-        self._hi2 = tuple(cfg.lat_box)
+            c = P2 @ L @ D
+            self.P2LD.append(tuple(float(x) for x in c))
 
     def init_state(self) -> RbfnState:
         return RbfnState(self.grid1.size, self.grid2.size)
 
-    def _p2l(self, vx: float):
-        i = int(round((vx - self.p.v_slip_min) / self.cfg.v_grid_step))
+    def _p2ld(self, vx: float) -> tuple[float, float, float, float]:
+        i = int((vx - self.p.v_slip_min) / self.cfg.v_grid_step + 0.5)
         if i < 0:
             i = 0
-        elif i >= len(self.P2L):
-            i = len(self.P2L) - 1
-        return self.P2L[i]
+        elif i >= len(self.P2LD):
+            i = len(self.P2LD) - 1
+        return self.P2LD[i]
 
     def step(self, state: RbfnState, ref: Reference, meas: Measurement) -> tuple[RbfnState, Command]:
         p = self.p
@@ -193,8 +198,7 @@ class RbfnController:
         de3 = meas.r - ref.r_d
 
         # --- longitudinal: equ:hatf, equ:longctllaw, equ:laonglaw ---
-        lo, hi = self._lo1, self._hi1
-        h1 = self.grid1.activations((min(max(e1, lo[0]), hi[0]), min(max(de1, lo[1]), hi[1])))
+        h1 = self.grid1.activations_clipped((e1, de1))
         W1 = state.W1
         f_hat = float(W1 @ h1)
         cd = math.cos(meas.delta)
@@ -205,14 +209,10 @@ class RbfnController:
             W1 -= (self.gamma * dt * (self._pb[0] * e1 + self._pb[1] * de1)) * h1
 
         # --- lateral: equ:hatg, equ:latctllaw, equ:laterallawa ---
-        lo, hi = self._lo2, self._hi2
-        h2 = self.grid2.activations((
-            min(max(e2, lo[0]), hi[0]), min(max(de2, lo[1]), hi[1]),
-            min(max(e3, lo[2]), hi[2]), min(max(de3, lo[3]), hi[3]),
-        ))
-        W2 = state.W2
-        g = W2 @ h2
-        gy, gpsi = float(g[0]), float(g[1])
+        h2 = self.grid2.activations_clipped((e2, de2, e3, de3))
+        Dp = self.Dpinv
+        gs = float(state.w2 @ h2)
+        gy, gpsi = gs * Dp[0], gs * Dp[1]
         # Nominal H[v_y; r] (equ:aaaaaa1), speed floored like the plant's tyre model.
         v = meas.vx if meas.vx > p.v_slip_min else p.v_slip_min
         Cf, Cr, lf, lr, m, Iz = p.C_af, p.C_ar, p.lf, p.lr, p.m, p.Iz
@@ -222,24 +222,23 @@ class RbfnController:
         else:
             Hy = Hpsi = 0.0
         K = self.cfg.K
-        Dp = self.Dpinv
         delta = (Dp[0] * (ref.a_yd - Hy - gy) + Dp[1] * (ref.rdot_d - Hpsi - gpsi)
                  - K[0] * e2 - K[1] * de2 - K[2] * e3 - K[3] * de3)
         sat_d = abs(delta) > p.delta_max
         if not sat_d:
-            col_y, col_psi = self._p2l(meas.vx)
-            # Ẇ2 = η h E2ᵀ P2 L: one scalar per output column
-            sy = col_y[0] * e2 + col_y[1] * de2 + col_y[3] * de3
-            spsi = col_psi[0] * e2 + col_psi[1] * de2 + col_psi[3] * de3
-            k = self.cfg.eta * dt
-            W2[0] += (k * sy) * h2
-            W2[1] += (k * spsi) * h2
+            c = self._p2ld(meas.vx)
+            # Ẇ2 = η h E2ᵀ P2 L D D† = (η E2ᵀ P2 L D) h ⊗ D†  (heading error left out, see above)
+            state.w2 += (self.cfg.eta * dt * (c[0] * e2 + c[1] * de2 + c[3] * de3)) * h2
 
         state.sat_F, state.sat_d = sat_F, sat_d
         state.f_hat, state.g_hat = f_hat, (gy, gpsi)
-        if not (math.isfinite(F) and math.isfinite(delta)):
+        if F - F != 0.0 or delta - delta != 0.0:
             # Never let a non-finite value reach an actuator: coast straight, restart the learning.
             W1[:] = 0.0
-            W2[:] = 0.0
+            state.w2[:] = 0.0
             return state, Command(0.0, 0.0)
-        return state, Command(F=min(max(F, p.F_min), p.F_max), delta=min(max(delta, -p.delta_max), p.delta_max))
+        if sat_F:
+            F = p.F_max if F > 0 else p.F_min
+        if sat_d:
+            delta = p.delta_max if delta > 0 else -p.delta_max
+        return state, Command(F, delta)
