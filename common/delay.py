@@ -60,6 +60,9 @@ class ConstantDelay:
     def sample(self, rng: np.random.Generator) -> float:
         return self.ms / 1000.0
 
+    def sample_many(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        return np.full(n, self.ms / 1000.0)
+
     def median_ms(self) -> float:
         return self.ms
 
@@ -80,6 +83,16 @@ class GevDelay:
         u = rng.random()
         u = min(max(u, 1e-300), 1.0 - 1e-16)
         return max(0.0, gev_quantile(u, self.xi, self.mu, self.sigma)) / 1000.0
+
+    def sample_many(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """n draws at once: the same uniforms, in the same order, as n calls of ``sample``."""
+        u = np.clip(rng.random(n), 1e-300, 1.0 - 1e-16)
+        y = -np.log(u)
+        if self.xi == 0.0:
+            x = self.mu - self.sigma * np.log(y)
+        else:
+            x = self.mu + self.sigma * (y ** (-self.xi) - 1.0) / self.xi
+        return np.maximum(x, 0.0) / 1000.0
 
     def median_ms(self) -> float:
         return gev_median(self.xi, self.mu, self.sigma)
@@ -107,6 +120,9 @@ class UniformDelay:
     def sample(self, rng: np.random.Generator) -> float:
         return (self.lo + (self.hi - self.lo) * rng.random()) / 1000.0
 
+    def sample_many(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        return (self.lo + (self.hi - self.lo) * rng.random(n)) / 1000.0
+
     def median_ms(self) -> float:
         return 0.5 * (self.lo + self.hi)
 
@@ -130,6 +146,9 @@ class TraceDelay:
             v = self.values_ms[self._i % len(self.values_ms)]
             self._i += 1
         return max(0.0, float(v)) / 1000.0
+
+    def sample_many(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        return np.array([self.sample(rng) for _ in range(n)])
 
     def median_ms(self) -> float:
         return float(np.median(self.values_ms))

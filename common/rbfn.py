@@ -49,7 +49,7 @@ class GridSpec:
 class RBFGrid:
     """Gaussian basis on a uniform grid; ``activations(z)`` returns h(z) (a view into a reused buffer)."""
 
-    __slots__ = ("spec", "centers", "widths", "inv_b2", "size", "_z", "_d", "_h", "_lo", "_hi")
+    __slots__ = ("spec", "centers", "widths", "inv_b2", "size", "_z", "_d", "_h", "_neg_inv_b2", "lo", "hi")
 
     def __init__(self, spec: GridSpec) -> None:
         self.spec = spec
@@ -63,27 +63,22 @@ class RBFGrid:
         self._z = np.empty(len(spec.n))
         self._d = np.empty_like(self.centers)
         self._h = np.empty(self.size)
-        self._lo = np.array(spec.lo, dtype=float)
-        self._hi = np.array(spec.hi, dtype=float)
+        self._neg_inv_b2 = -self.inv_b2
+        self.lo = tuple(float(a) for a in spec.lo)
+        self.hi = tuple(float(b) for b in spec.hi)
 
     @property
     def dim(self) -> int:
         return self.centers.shape[1]
 
-    def activations_clipped(self, z) -> np.ndarray:
-        """h(clip(z, box)): inputs outside the operating box are clipped to its faces."""
-        self._z[:] = z
-        np.clip(self._z, self._lo, self._hi, out=self._z)
-        return self._activations()
+    def clip(self, z) -> tuple[float, ...]:
+        """z clipped to the operating box (the controllers inline the same for speed)."""
+        return tuple(lo if v < lo else (hi if v > hi else v) for v, lo, hi in zip(z, self.lo, self.hi))
 
     def activations(self, z) -> np.ndarray:
         """h(z), shape (size,). The returned array is overwritten by the next call."""
         self._z[:] = z
-        return self._activations()
-
-    def _activations(self) -> np.ndarray:
         d = np.subtract(self.centers, self._z, out=self._d)
         np.multiply(d, d, out=d)
-        h = np.dot(d, self.inv_b2, out=self._h)
-        np.negative(h, out=h)
+        h = np.dot(d, self._neg_inv_b2, out=self._h)
         return np.exp(h, out=h)

@@ -22,6 +22,7 @@ from typing import Callable
 from wavedrive.common.signals import Environment
 
 KMH = 1.0 / 3.6
+CALM = Environment()  # shared, never mutated
 
 
 @dataclass(frozen=True)
@@ -55,7 +56,7 @@ class Scenario:
     def env(self, t: float) -> Environment:
         """Road and wind at time t."""
         if not self.disturbance or t < self.t_dist:
-            return Environment()
+            return CALM
         a = min(1.0, (t - self.t_dist) / self.ramp) if self.ramp > 0 else 1.0
         return Environment(slope=a * self.slope, wind=a * self.wind, bank=a * self.bank)
 

@@ -56,10 +56,14 @@ class DelayLine:
     one if nothing newer came (a late, older sample is dropped).
     """
 
-    __slots__ = ("model", "rng", "heap", "seq", "best", "value", "delays", "dropped")
+    __slots__ = ("model", "rng", "heap", "seq", "best", "value", "delays", "dropped", "_buf", "_i")
+
+    BATCH = 1024
 
     def __init__(self, model: DelayModel, rng: np.random.Generator, initial: Any) -> None:
         self.model, self.rng = model, rng
+        self._buf: list[float] = []
+        self._i = 0
         self.heap: list = []
         self.seq = 0
         self.best = -1
@@ -68,7 +72,11 @@ class DelayLine:
         self.dropped = 0
 
     def send(self, t: float, value: Any) -> None:
-        d = self.model.sample(self.rng)
+        if self._i >= len(self._buf):
+            self._buf = self.model.sample_many(self.rng, self.BATCH).tolist()
+            self._i = 0
+        d = self._buf[self._i]
+        self._i += 1
         self.delays.append(d)
         heapq.heappush(self.heap, (t + d, self.seq, value))
         self.seq += 1

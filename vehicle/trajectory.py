@@ -73,10 +73,14 @@ class Trajectory:
         if not math.isfinite(ddelta_f):
             ddelta_f = 0.0
             self.rejected += 1
-        dd = min(max(ddelta_f, -p.ddelta_max), p.ddelta_max)
+        dmax, ddmax = p.delta_max, p.ddelta_max
+        dd = ddmax if ddelta_f > ddmax else (-ddmax if ddelta_f < -ddmax else ddelta_f)
         v0, d0 = self.v, self.delta
-        v1 = max(0.0, v0 + F_f / p.m * dt)
-        d1 = min(max(d0 + dd * dt, -p.delta_max), p.delta_max)
+        v1 = v0 + F_f / p.m * dt
+        if v1 < 0.0:
+            v1 = 0.0
+        d1 = d0 + dd * dt
+        d1 = dmax if d1 > dmax else (-dmax if d1 < -dmax else d1)
         F_eff = (v1 - v0) / dt * p.m if dt > 0 else 0.0
         dd_eff = (d1 - d0) / dt if dt > 0 else 0.0
         ref = self.reference(F_eff, dd_eff)

@@ -198,7 +198,11 @@ class RbfnController:
         de3 = meas.r - ref.r_d
 
         # --- longitudinal: equ:hatf, equ:longctllaw, equ:laonglaw ---
-        h1 = self.grid1.activations_clipped((e1, de1))
+        lo, hi = self.grid1.lo, self.grid1.hi  # RBF inputs clipped to the operating box
+        h1 = self.grid1.activations((
+            lo[0] if e1 < lo[0] else (hi[0] if e1 > hi[0] else e1),
+            lo[1] if de1 < lo[1] else (hi[1] if de1 > hi[1] else de1),
+        ))
         W1 = state.W1
         f_hat = float(W1 @ h1)
         cd = math.cos(meas.delta)
@@ -209,7 +213,13 @@ class RbfnController:
             W1 -= (self.gamma * dt * (self._pb[0] * e1 + self._pb[1] * de1)) * h1
 
         # --- lateral: equ:hatg, equ:latctllaw, equ:laterallawa ---
-        h2 = self.grid2.activations_clipped((e2, de2, e3, de3))
+        lo, hi = self.grid2.lo, self.grid2.hi
+        h2 = self.grid2.activations((
+            lo[0] if e2 < lo[0] else (hi[0] if e2 > hi[0] else e2),
+            lo[1] if de2 < lo[1] else (hi[1] if de2 > hi[1] else de2),
+            lo[2] if e3 < lo[2] else (hi[2] if e3 > hi[2] else e3),
+            lo[3] if de3 < lo[3] else (hi[3] if de3 > hi[3] else de3),
+        ))
         Dp = self.Dpinv
         gs = float(state.w2 @ h2)
         gy, gpsi = gs * Dp[0], gs * Dp[1]
