@@ -1,0 +1,320 @@
+"""The one typed configuration tree, decoded from TOML, plus command-line overrides.
+
+Every process reads the same file layout (one Struct per section; unknown keys
+are errors that name the file and the key)::
+
+    vehicle_id = "car1"
+
+    [network]      # Zenoh session: mode, endpoints, scouting, key spaces, TLS/auth
+    [vehicle]      # control loop, actuator backend, link timeout
+    [controller]   # tracking controller choice
+    [camera]       # capture or synthetic render, JPEG size/quality/rate
+    [operator]     # input device, scripted driver, window
+    [operator.mapping]  # wheel/pedal axes (written by `wavedrive operator --calibrate`)
+
+Sections for other parts (netem, dashboard, safety, vesc) are added here, one
+Struct each, with defaults so an old file stays valid.
+
+Every process takes the same flags: ``--config FILE --vehicle-id ID --listen EP
+--connect EP --mode peer|client`` (`add_common_arguments`, `from_args`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+from typing import Annotated, Literal
+
+import msgspec
+from msgspec import Meta
+
+from wavedrive.common import keys as keys_mod
+
+
+class ConfigError(ValueError):
+    """A configuration file or override is invalid; the message names the file
+    (or flag), the key and what was expected."""
+
+
+class _Section(msgspec.Struct, forbid_unknown_fields=True, kw_only=True, frozen=True):
+    pass
+
+
+class TlsConfig(_Section):
+    """Zenoh TLS (placeholders until the security issue wires them).
+
+    Paths to PEM files; empty means TLS off. ``enabled`` turns on
+    ``transport/link/tls`` with these files.
+    """
+
+    enabled: bool = False
+    root_ca_certificate: str = ""
+    listen_certificate: str = ""
+    listen_private_key: str = ""
+    connect_certificate: str = ""
+    connect_private_key: str = ""
+    enable_mtls: bool = False
+
+
+class AuthConfig(_Section):
+    """Zenoh user/password authentication (placeholder): the password is read
+    from ``password_file`` (never put it in the config)."""
+
+    user: str = ""
+    password_file: str = ""
+
+
+Endpoint = Annotated[str, Meta(pattern=r"^(tcp|udp|tls|quic|ws|unixsock-stream)/.+$")]
+Prefix = Annotated[str, Meta(pattern=r"^[A-Za-z0-9_.\-]+(/[A-Za-z0-9_.\-]+)*$")]
+
+
+class NetworkConfig(_Section):
+    """The Zenoh session.
+
+    ``mode``: ``peer`` (one LAN or one machine, explicit endpoints) or
+    ``client`` (through a `wavedrive router` over 4G). ``listen``/``connect``:
+    Zenoh endpoints such as ``tcp/127.0.0.1:7447``. ``multicast_scouting``:
+    off by default (explicit endpoints only). ``gossip``: peer gossip
+    scouting (harmless with netem, whose key spaces are disjoint).
+    ``publish_prefix``/``subscribe_prefix``: the key spaces (see
+    `wavedrive.common.keys`); equal unless a delay injector bridges them.
+    """
+
+    mode: Literal["peer", "client"] = "peer"
+    listen: list[Endpoint] = []
+    connect: list[Endpoint] = []
+    multicast_scouting: bool = False
+    gossip: bool = True
+    publish_prefix: Prefix = keys_mod.DEFAULT_PREFIX
+    subscribe_prefix: Prefix = keys_mod.DEFAULT_PREFIX
+    tls: TlsConfig = TlsConfig()
+    auth: AuthConfig = AuthConfig()
+
+
+class VehicleConfig(_Section):
+    """The vehicle process.
+
+    ``backend``: ``sim`` (the 3-DOF plant in real time) or ``vesc``.
+    ``preset``: vehicle parameter preset ``full`` or ``scale``.
+    ``rate_hz``: control rate (the paper's 20 ms period is 50 Hz).
+    ``link_timeout_s``: forward-wave age after which the vehicle brakes to a
+    stop (the safety issue replaces this with its graded watchdog).
+    ``auto_arm``: arm on the first valid forward wave (lab default; the
+    safety issue requires an explicit arming action).
+    ``scenario``: the scenario whose road the synthetic camera draws.
+    ``state_rate_hz``: state telemetry rate (at most ``rate_hz``).
+    """
+
+    backend: Literal["sim", "vesc"] = "sim"
+    preset: Literal["full", "scale"] = "full"
+    rate_hz: Annotated[float, Meta(gt=0, le=1000)] = 50.0
+    link_timeout_s: Annotated[float, Meta(gt=0, le=60)] = 0.5
+    auto_arm: bool = True
+    scenario: str = "dlc"
+    state_rate_hz: Annotated[float, Meta(gt=0, le=1000)] = 50.0
+
+
+class ControllerConfig(_Section):
+    """``name``: tracking controller (``rbfn`` default; ``pid``, ``lqr``, ``mpc``, ``nmpc``)."""
+
+    name: str = "rbfn"
+
+
+class CameraConfig(_Section):
+    """Camera capture and streaming.
+
+    ``source``: empty for the synthetic camera (renders the scenario's road
+    from the car's pose), a device index ("0") or a URL for OpenCV
+    VideoCapture. ``width``/``height`` [px], ``fps``, JPEG ``quality`` (1-100).
+    ``fov_deg``: horizontal field of view of the synthetic camera.
+    """
+
+    enabled: bool = True
+    source: str = ""
+    width: Annotated[int, Meta(ge=16, le=4096)] = 640
+    height: Annotated[int, Meta(ge=16, le=4096)] = 480
+    fps: Annotated[float, Meta(gt=0, le=240)] = 30.0
+    quality: Annotated[int, Meta(ge=1, le=100)] = 80
+    fov_deg: Annotated[float, Meta(gt=10, lt=170)] = 90.0
+
+
+class InputMapping(_Section):
+    """Wheel/pedal mapping (SDL joystick indices; G29 defaults on Linux).
+
+    ``steer_axis``: wheel axis, -1 full left .. +1 full right. ``throttle_axis``,
+    ``brake_axis``: pedals, +1 released .. -1 pressed (SDL convention of the
+    G29; set ``pedals_inverted`` for devices reading -1 released).
+    ``wheel_range_deg``: lock-to-lock steering-wheel rotation (G29: 900).
+    ``steering_ratio``: steering-wheel angle / road-wheel angle.
+    ``pedal_rest_tolerance``: how close to "released" a pedal must read before
+    driving is allowed. ``estop_button``, ``arm_button``: button indices (-1 none).
+    """
+
+    steer_axis: int = 0
+    throttle_axis: int = 2
+    brake_axis: int = 3
+    pedals_inverted: bool = False
+    steer_inverted: bool = False
+    wheel_range_deg: Annotated[float, Meta(gt=0, le=3600)] = 900.0
+    steering_ratio: Annotated[float, Meta(gt=0, le=100)] = 15.0
+    pedal_rest_tolerance: Annotated[float, Meta(gt=0, lt=1)] = 0.05
+    estop_button: int = -1
+    arm_button: int = -1
+
+
+class OperatorConfig(_Section):
+    """The operator process.
+
+    ``driver``: ``joystick`` (G29 or any joystick), ``keyboard`` or
+    ``scripted`` (the driver model drives ``scenario`` at ``speed_kmh``).
+    ``headless``: no window. ``window_width``/``window_height`` [px].
+    ``max_force_n``: accelerator fully pressed -> this F_l [N] (0: from the
+    preset). ``max_brake_n``: brake pedal fully pressed -> -this F_l (0: from preset).
+    ``preset``: vehicle preset the operator side assumes (impedances, limits).
+    """
+
+    driver: Literal["joystick", "keyboard", "scripted"] = "keyboard"
+    scenario: str = "dlc"
+    speed_kmh: Annotated[float, Meta(ge=0, le=300)] = 60.0
+    headless: bool = False
+    preset: Literal["full", "scale"] = "full"
+    window_width: Annotated[int, Meta(ge=64, le=8192)] = 960
+    window_height: Annotated[int, Meta(ge=64, le=8192)] = 600
+    max_force_n: Annotated[float, Meta(ge=0, le=1e6)] = 0.0
+    max_brake_n: Annotated[float, Meta(ge=0, le=1e6)] = 0.0
+    rate_hz: Annotated[float, Meta(gt=0, le=1000)] = 50.0
+    mapping: InputMapping = InputMapping()
+
+
+VehicleId = Annotated[str, Meta(pattern=r"^[A-Za-z0-9_.\-]+$", max_length=64)]
+
+
+class Config(_Section):
+    """The whole tree. ``vehicle_id`` namespaces every key (``wavedrive/<id>/...``)."""
+
+    vehicle_id: VehicleId = "car1"
+    network: NetworkConfig = NetworkConfig()
+    vehicle: VehicleConfig = VehicleConfig()
+    controller: ControllerConfig = ControllerConfig()
+    camera: CameraConfig = CameraConfig()
+    operator: OperatorConfig = OperatorConfig()
+
+    def keys(self) -> keys_mod.Keys:
+        """The publish/subscribe keys this configuration selects."""
+        return keys_mod.Keys(self.vehicle_id, self.network.publish_prefix, self.network.subscribe_prefix)
+
+
+def loads(text: str | bytes, source: str = "<string>") -> Config:
+    """Decode and validate TOML text; errors name ``source``, the key and the expectation."""
+    try:
+        return msgspec.toml.decode(text, type=Config)
+    except msgspec.ValidationError as e:
+        raise ConfigError(f"{source}: {_explain(str(e))}") from None
+    except msgspec.DecodeError as e:
+        raise ConfigError(f"{source}: not valid TOML: {e}") from None
+
+
+def _explain(msg: str) -> str:
+    # msgspec says "... - at `$.camera.width`"; speak of TOML keys instead.
+    if " - at `$." in msg:
+        what, where = msg.rsplit(" - at `$.", 1)
+        return f"key `{where.rstrip('`')}`: {what}"
+    if msg.startswith("Object contains unknown field"):
+        return "top level: " + msg.replace("Object contains", "unknown key").replace("unknown field ", "")
+    return msg
+
+
+def load(path: str | pathlib.Path | None) -> Config:
+    """Read a config file (None: all defaults)."""
+    if path is None:
+        return Config()
+    p = pathlib.Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as e:
+        raise ConfigError(f"{p}: cannot read: {e.strerror}") from None
+    return loads(data, str(p))
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return msgspec.json.encode(v).decode()  # a JSON string is a valid TOML basic string
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} as TOML")
+
+
+def dumps_dict(d: dict, path: tuple[str, ...] = ()) -> str:
+    """TOML text of a nested dict of scalars/lists (tables after scalars)."""
+    lines: list[str] = []
+    if path:
+        lines.append("[" + ".".join(path) + "]")
+    for k, v in d.items():
+        if not isinstance(v, dict):
+            lines.append(f"{k} = {_toml_value(v)}")
+    out = "\n".join(lines) + ("\n" if lines else "")
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out += "\n" + dumps_dict(v, path + (k,))
+    return out
+
+
+def dumps(cfg: Config) -> str:
+    """TOML text of a configuration (round-trips through `loads`)."""
+    return dumps_dict(msgspec.to_builtins(cfg))
+
+
+def add_common_arguments(parser: argparse.ArgumentParser) -> None:
+    """The flags every wavedrive process shares."""
+    g = parser.add_argument_group("common")
+    g.add_argument("--config", metavar="FILE", help="TOML configuration file (unknown keys are errors)")
+    g.add_argument("--vehicle-id", metavar="ID", help="vehicle id namespacing every key (overrides vehicle_id)")
+    g.add_argument("--listen", metavar="ENDPOINT", action="append", help="Zenoh listen endpoint, e.g. tcp/127.0.0.1:7447 (repeatable; replaces network.listen)")
+    g.add_argument("--connect", metavar="ENDPOINT", action="append", help="Zenoh endpoint to connect to (repeatable; replaces network.connect)")
+    g.add_argument("--mode", choices=("peer", "client"), help="Zenoh session mode (overrides network.mode)")
+
+
+def apply_overrides(cfg: Config, args: argparse.Namespace) -> Config:
+    """Merge the common flags into ``cfg``, re-validating the result."""
+    net: dict = {}
+    if getattr(args, "listen", None):
+        net["listen"] = list(args.listen)
+    if getattr(args, "connect", None):
+        net["connect"] = list(args.connect)
+    if getattr(args, "mode", None):
+        net["mode"] = args.mode
+    top: dict = {}
+    if getattr(args, "vehicle_id", None):
+        top["vehicle_id"] = args.vehicle_id
+    if net:
+        top["network"] = net
+    return merge(cfg, top, source="command line")
+
+
+def merge(cfg: Config, patch: dict, source: str = "override") -> Config:
+    """Deep-merge a dict of overrides into ``cfg`` and validate (the same
+    checks as the file, so a bad flag is reported like a bad key)."""
+    base = msgspec.to_builtins(cfg)
+
+    def deep(a: dict, b: dict) -> dict:
+        for k, v in b.items():
+            if isinstance(v, dict) and isinstance(a.get(k), dict):
+                deep(a[k], v)
+            else:
+                a[k] = v
+        return a
+
+    merged = deep(base, patch)
+    try:
+        return msgspec.convert(merged, type=Config)
+    except msgspec.ValidationError as e:
+        raise ConfigError(f"{source}: {_explain(str(e))}") from None
+
+
+def from_args(args: argparse.Namespace) -> Config:
+    """Load ``--config`` and apply the common flags."""
+    return apply_overrides(load(getattr(args, "config", None)), args)

@@ -1,0 +1,100 @@
+import math
+
+import msgspec
+import pytest
+
+from wavedrive.common import keys, wire
+
+SAMPLES = [
+    wire.ForwardWave(seq=3, t_send_ns=123, u=(1.5, -0.25), echo_seq=2, echo_t_send_ns=100, echo_t_recv_ns=110),
+    wire.BackwardWave(seq=4, t_send_ns=456, w=(0.5, 0.125), echo_seq=3, echo_t_send_ns=123, echo_t_recv_ns=130),
+    wire.CameraFrame(frame=7, t_capture_ns=1, t_send_ns=2, width=640, height=480, jpeg=b"\xff\xd8jpeg\xff\xd9"),
+    wire.VehicleState(seq=1, t_send_ns=9, t=0.02, x=1.0, y=2.0, yaw=0.1, v=16.6, yaw_rate=0.01, mode=wire.Mode.ARMED, e_lat=0.2),
+    wire.ModeEvent(seq=0, t_send_ns=5, origin="vehicle", mode=wire.Mode.STOPPED, reason="link timeout"),
+    wire.OperatorInput(seq=8, t_send_ns=6, F_l=100.0, ddelta_l=0.1, steer=0.2, throttle=0.3, brake=0.0, device="keyboard", ready=True),
+]
+
+
+def test_every_message_type_has_a_sample():
+    assert {type(m) for m in SAMPLES} == set(wire.MESSAGE_TYPES)
+
+
+@pytest.mark.parametrize("msg", SAMPLES, ids=lambda m: type(m).__name__)
+def test_round_trip(msg):
+    out = wire.decode(wire.encode(msg))
+    assert out == msg
+    assert wire.decode(wire.encode(msg), expected=type(msg)) == msg
+
+
+@pytest.mark.parametrize("msg", SAMPLES, ids=lambda m: type(m).__name__)
+def test_truncated_is_malformed(msg):
+    data = wire.encode(msg)
+    for cut in (1, len(data) // 2, len(data) - 1):
+        rej = wire.decode(data[:cut])
+        assert isinstance(rej, wire.Rejected)
+        assert rej.reason in ("malformed", "invalid")
+
+
+def test_rejections_name_the_reason():
+    assert wire.decode(b"\xc1garbage").reason == "malformed"
+    assert wire.decode(msgspec.msgpack.encode({"type": "nope"})).reason == "invalid"
+    assert wire.decode(msgspec.msgpack.encode([1, 2, 3])).reason == "invalid"
+    bad = msgspec.msgpack.encode({"type": "fwd", "seq": 1, "t_send_ns": 1, "u": [float("nan"), 0.0]})
+    rej = wire.decode(bad)
+    assert rej.reason == "invalid" and "u" in rej.detail
+    inf = msgspec.msgpack.encode({"type": "back", "seq": 1, "t_send_ns": 1, "w": [0.0, float("inf")]})
+    assert wire.decode(inf).reason == "invalid"
+    missing = msgspec.msgpack.encode({"type": "fwd", "seq": 1})
+    assert wire.decode(missing).reason == "invalid"
+    wrong = wire.decode(wire.encode(SAMPLES[1]), expected=wire.ForwardWave)
+    assert wrong.reason == "wrong_type"
+    assert wire.decode(b"\x00" * (wire.MAX_PAYLOAD + 1)).reason == "oversize"
+
+
+def test_appended_fields_are_compatible():
+    # A newer sender adds a field: an older receiver ignores it.
+    newer = msgspec.msgpack.encode({"type": "fwd", "seq": 1, "t_send_ns": 2, "u": [0.0, 0.0], "mac": b"x" * 32})
+    out = wire.decode(newer)
+    assert isinstance(out, wire.ForwardWave) and out.seq == 1
+    # An older sender lacks the echo fields: they take defaults.
+    older = msgspec.msgpack.encode({"type": "fwd", "seq": 1, "t_send_ns": 2, "u": [0.0, 0.0]})
+    assert wire.decode(older).echo_seq == -1
+
+
+def test_reject_counter():
+    c = wire.RejectCounter()
+    c.add("k", wire.Rejected("malformed"))
+    c.add("k", wire.Rejected("malformed"))
+    c.add("j", wire.Rejected("invalid"))
+    assert c.total() == 3 and c.by_reason() == {"malformed": 2, "invalid": 1}
+    assert c.as_dict() == {"k": {"malformed": 2}, "j": {"invalid": 1}}
+
+
+def test_seq_filter_drops_old_and_recovers_from_restart():
+    f = wire.SeqFilter(restart_after=3)
+    assert f.accept(5) and not f.accept(5) and not f.accept(4) and f.accept(6)
+    assert not f.accept(0) and not f.accept(1)
+    assert f.accept(2)  # third older sample in a row: a restarted sender
+    assert f.accept(3)
+
+
+def test_to_builtins_is_json_ready():
+    d = wire.to_builtins(SAMPLES[2])
+    assert d["jpeg"] == {"bytes": len(SAMPLES[2].jpeg)} and d["type"] == "frame"
+    assert wire.to_builtins(SAMPLES[3])["mode"] == "ARMED"
+
+
+def test_keys_layout_and_prefix_switch():
+    k = keys.Keys("car1")
+    assert k.pub(keys.FWD) == "wavedrive/car1/op/fwd" == k.sub(keys.FWD)
+    n = keys.Keys("car1", keys.NETEM_IN, keys.NETEM_OUT)
+    assert n.pub(keys.BACK) == f"{keys.NETEM_IN}/car1/veh/back"
+    assert keys.swap_prefix(n.pub(keys.BACK), keys.NETEM_IN, keys.NETEM_OUT) == n.sub(keys.BACK)
+    assert keys.stream_of("x/y/car1/veh/camera") is keys.CAMERA
+    assert keys.stream_of("wavedrive/car1/veh/other") is None
+    assert all(s.message in wire.MESSAGE_TYPES for s in keys.STREAMS)
+    assert keys.CAMERA.congestion == "DROP" and keys.VEH_EVENT.congestion == "BLOCK"
+    with pytest.raises(ValueError):
+        keys.check_vehicle_id("car/1")
+    with pytest.raises(ValueError):
+        keys.check_prefix("a/*")
