@@ -25,6 +25,7 @@ import time
 from typing import Callable, Protocol
 
 from wavedrive.common import keys as keys_mod
+from wavedrive.common import wire
 from wavedrive.common.config import NetworkConfig
 
 Handler = Callable[[str, bytes, int], None]
@@ -320,3 +321,86 @@ def install_signal_handlers(stop: StopFlag) -> None:
 
     signal.signal(signal.SIGTERM, handler)
     signal.signal(signal.SIGINT, handler)
+
+
+# --- validated receive slots ---------------------------------------------------
+
+
+class MessageSlot:
+    """A latest-value subscription of one message type, validated on arrival.
+
+    As a bus handler it decodes each payload at once (so a malformed sample is
+    counted even if a valid one follows within the same period, and can never
+    displace the newest valid sample), drops samples whose ``seq`` is not newer
+    (`wire.SeqFilter`), and keeps the newest ``(msg, t_recv_ns)``.
+    ``rejects``: a shared `wire.RejectCounter` (thread-safe use: one lock).
+    """
+
+    def __init__(self, expected: type, rejects: "wire.RejectCounter", lock: threading.Lock | None = None,
+                 seq_filter: bool = True, seq_attr: str = "seq") -> None:
+        from wavedrive.common import wire as _wire
+
+        self._wire = _wire
+        self.seq_attr = seq_attr
+        self.expected = expected
+        self.rejects = rejects
+        self._lock = lock or threading.Lock()
+        self._filter = _wire.SeqFilter() if seq_filter else None
+        self._new: tuple[object, int] | None = None
+        self.newest: tuple[object, int] | None = None  # last accepted, kept after take()
+        self.accepted = 0
+        self.stale = 0
+        self._event = threading.Event()
+
+    def __call__(self, key: str, payload: bytes, t_recv_ns: int) -> None:
+        msg = self._wire.decode(payload, self.expected)
+        with self._lock:
+            if isinstance(msg, self._wire.Rejected):
+                self.rejects.add(key, msg)
+                return
+            if self._filter is not None and not self._filter.accept(getattr(msg, self.seq_attr)):
+                self.stale += 1
+                return
+            self._new = self.newest = (msg, t_recv_ns)
+            self.accepted += 1
+        self._event.set()
+
+    def take(self) -> tuple[object, int] | None:
+        """The newest accepted sample not taken yet, or None."""
+        with self._lock:
+            item, self._new = self._new, None
+            self._event.clear()
+        return item
+
+    def wait(self, timeout: float | None) -> bool:
+        return self._event.wait(timeout)
+
+
+class MessageQueue:
+    """A reliable (FIFO) subscription of one message type, validated on arrival."""
+
+    def __init__(self, expected: type, rejects: "wire.RejectCounter", lock: threading.Lock | None = None,
+                 maxlen: int = 256) -> None:
+        from wavedrive.common import wire as _wire
+
+        self._wire = _wire
+        self.expected = expected
+        self.rejects = rejects
+        self._lock = lock or threading.Lock()
+        self._q: collections.deque[tuple[object, int]] = collections.deque(maxlen=maxlen)
+        self.accepted = 0
+
+    def __call__(self, key: str, payload: bytes, t_recv_ns: int) -> None:
+        msg = self._wire.decode(payload, self.expected)
+        with self._lock:
+            if isinstance(msg, self._wire.Rejected):
+                self.rejects.add(key, msg)
+                return
+            self._q.append((msg, t_recv_ns))
+            self.accepted += 1
+
+    def drain(self) -> list[tuple[object, int]]:
+        with self._lock:
+            out = list(self._q)
+            self._q.clear()
+        return out

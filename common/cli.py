@@ -16,9 +16,15 @@ import sys
 # name -> (module, one-line help) or name -> (dict of sub-commands, help)
 COMMANDS: dict[str, tuple[object, str]] = {
     "sim": ("wavedrive.vehicle.sim_cli", "run a scenario in the deterministic in-process simulator"),
+    "vehicle": ("wavedrive.vehicle.process", "the vehicle process: 50 Hz wave follower + controller + actuator backend, camera"),
+    "operator": ("wavedrive.operator.process", "the operator process: input device, wave leader, camera view and HUD"),
+    "demo": ("wavedrive.common.demo", "simulated vehicle and operator on this machine, over Zenoh"),
+    "echo": ("wavedrive.common.echo", "print decoded messages on a key expression (one line each)"),
+    "router": ("wavedrive.common.router", "a Zenoh router, for both ends to meet over 4G"),
     "bench": (
         {
             "sim": ("wavedrive.vehicle.bench", "simulator speed and RBFN controller step time"),
+            "transport": ("wavedrive.common.bench_transport", "control latency, camera latency, loop jitter, RSS over Zenoh"),
         },
         "benchmarks (print what they measure)",
     ),

@@ -101,7 +101,11 @@ class VehicleConfig(_Section):
     stop (the safety issue replaces this with its graded watchdog).
     ``auto_arm``: arm on the first valid forward wave (lab default; the
     safety issue requires an explicit arming action).
-    ``scenario``: the scenario whose road the synthetic camera draws.
+    ``scenario``, ``speed_kmh``: the scenario (`wavedrive.common.scenario`)
+    whose road the synthetic camera draws; with the sim backend and
+    ``scenario_plant`` the plant also starts at the scenario's initial speed,
+    waits for the first arming, and feels its disturbances (slope, wind, bank)
+    on the scenario's clock, as in the deterministic simulator.
     ``state_rate_hz``: state telemetry rate (at most ``rate_hz``).
     """
 
@@ -110,7 +114,9 @@ class VehicleConfig(_Section):
     rate_hz: Annotated[float, Meta(gt=0, le=1000)] = 50.0
     link_timeout_s: Annotated[float, Meta(gt=0, le=60)] = 0.5
     auto_arm: bool = True
-    scenario: str = "dlc"
+    scenario: str = "lateral"
+    speed_kmh: Annotated[float, Meta(ge=0, le=300)] = 60.0
+    scenario_plant: bool = True
     state_rate_hz: Annotated[float, Meta(gt=0, le=1000)] = 50.0
 
 
@@ -174,7 +180,7 @@ class OperatorConfig(_Section):
     """
 
     driver: Literal["joystick", "keyboard", "scripted"] = "keyboard"
-    scenario: str = "dlc"
+    scenario: str = "lateral"
     speed_kmh: Annotated[float, Meta(ge=0, le=300)] = 60.0
     headless: bool = False
     preset: Literal["full", "scale"] = "full"

@@ -80,7 +80,7 @@ class ForwardWave(_Msg, tag="fwd"):
     """Operator -> vehicle: the leader's wave variables u_l (equ:wv).
 
     ``u = (u_F, u_delta)``: the (force, speed) channel and the (steering rate,
-    heading) channel. ``seq`` increases by one per control period.
+    yaw rate) channel (see `wavedrive.operator.core`). ``seq`` increases by one per control period.
     ``t_send_ns``: operator monotonic clock at send. ``echo_*``: the last
     backward wave the operator had received (its seq, its send time on the
     vehicle clock, and its arrival time on the operator clock), so the
@@ -185,8 +185,9 @@ class OperatorInput(_Msg, tag="input"):
 
     ``F_l`` [N] and ``ddelta_l`` [rad/s]: the leader's x_l. ``steer``,
     ``throttle``, ``brake``: normalised device readings (steer in [-1, 1],
-    pedals in [0, 1], 1 = fully pressed). ``v_l`` [m/s], ``phi_l`` [rad]: the
-    decoded y_l shown on the HUD. ``ready``: both pedals seen at rest.
+    pedals in [0, 1], 1 = fully pressed). ``v_l`` [m/s], ``r_l`` [rad/s]: the
+    leader's decoded y_l (speed, yaw rate) shown on the HUD. ``ready``: both
+    pedals seen at rest.
     """
 
     seq: Seq
@@ -197,7 +198,7 @@ class OperatorInput(_Msg, tag="input"):
     throttle: Axis = 0.0
     brake: Axis = 0.0
     v_l: Speed = 0.0
-    phi_l: Radians = 0.0
+    r_l: Speed = 0.0
     device: Text = ""
     ready: bool = False
 

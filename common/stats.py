@@ -1,0 +1,58 @@
+"""Small running statistics for process summaries (no numpy in the loop)."""
+
+from __future__ import annotations
+
+import math
+
+
+class Samples:
+    """Keeps up to ``cap`` values (then every other one, so memory stays bounded
+    and percentiles stay representative)."""
+
+    def __init__(self, cap: int = 200_000) -> None:
+        self.values: list[float] = []
+        self.cap = cap
+        self.n = 0
+        self._stride = 1
+
+    def add(self, x: float) -> None:
+        self.n += 1
+        if self.n % self._stride:
+            return
+        self.values.append(x)
+        if len(self.values) >= self.cap:
+            self.values = self.values[::2]
+            self._stride *= 2
+
+    def pct(self, q: float) -> float | None:
+        """The q-th percentile (0-100), linear interpolation; None if empty."""
+        if not self.values:
+            return None
+        v = sorted(self.values)
+        pos = (len(v) - 1) * q / 100.0
+        lo = math.floor(pos)
+        hi = min(lo + 1, len(v) - 1)
+        return v[lo] + (v[hi] - v[lo]) * (pos - lo)
+
+    def max(self) -> float | None:
+        return max(self.values) if self.values else None
+
+    def summary(self, prefix: str, scale: float = 1.0, digits: int = 3) -> dict[str, float | None]:
+        def r(x):
+            return None if x is None else round(x * scale, digits)
+
+        return {f"{prefix}_p50": r(self.pct(50)), f"{prefix}_p99": r(self.pct(99)), f"{prefix}_max": r(self.max())}
+
+
+def rss_mb() -> float:
+    """Resident set size of this process [MB] (Linux /proc)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0

@@ -1,0 +1,392 @@
+"""`wavedrive operator`: input device, wave leader, camera view and HUD.
+
+The loop runs at 50 Hz on absolute monotonic deadlines; between deadlines it
+sleeps on the camera subscription, so a frame is decoded and shown as soon as
+it arrives (capture-to-display latency is not quantised by the control period).
+
+Per period: newest backward wave w_l (clock sync from its echo fields) ->
+input device x_l (zero until the pedals have been seen at rest) ->
+`OperatorCore.step(x_l, w_l)` -> (u_l, y_l) -> publish the forward wave.
+
+`OperatorNode` is the logic (bus, core, device and clock injected);
+`main(cfg, ...)` is the shell. ``--calibrate`` runs `calibrate.run`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import threading
+import time
+from typing import Callable
+
+from wavedrive.common import bus as bus_mod
+from wavedrive.common import config, keys, sdnotify, wire
+from wavedrive.common.clocksync import ClockSync
+from wavedrive.common.signals import Measurement
+from wavedrive.common.stats import Samples
+
+
+class OperatorNode:
+    """One operator station: `tick(now_ns)` once per period, `on_frame` for camera frames."""
+
+    def __init__(self, cfg: config.Config, bus, core, device, clock: Callable[[], int] = time.monotonic_ns,
+                 decode_frames: bool = True) -> None:
+        self.cfg, self.bus, self.core, self.device, self.clock = cfg, bus, core, device, clock
+        self.keys = cfg.keys()
+        self.rejects = wire.RejectCounter()
+        self._lock = threading.Lock()
+        self.back = bus_mod.MessageSlot(wire.BackwardWave, self.rejects, self._lock)
+        self.state = bus_mod.MessageSlot(wire.VehicleState, self.rejects, self._lock)
+        self.camera = bus_mod.MessageSlot(wire.CameraFrame, self.rejects, self._lock, seq_attr="frame")
+        self.events = bus_mod.MessageQueue(wire.ModeEvent, self.rejects, self._lock)
+        self._subs = [
+            bus.subscribe(self.keys.sub(keys.BACK), self.back),
+            bus.subscribe(self.keys.sub(keys.STATE), self.state),
+            bus.subscribe(self.keys.sub(keys.CAMERA), self.camera),
+            bus.subscribe(self.keys.sub(keys.VEH_EVENT), self.events),
+        ]
+        self.decode_frames = decode_frames
+        self.sync = ClockSync()
+        # Before the first backward wave: the waves of a vehicle at the scenario's
+        # start (the deterministic simulator's initial condition), else zeros.
+        y0 = device.initial_outputs() if hasattr(device, "initial_outputs") else (0.0, 0.0)
+        self.y_l: tuple[float, float] = (float(y0[0]), float(y0[1]))
+        w0 = core.steady_waves(y0) if hasattr(core, "steady_waves") else (0.0, 0.0)
+        self.w_l: tuple[float, float] = (float(w0[0]), float(w0[1]))
+        self.last_back: tuple[wire.BackwardWave, int] | None = None
+        self._last_echo = -1
+        self.t_start: int | None = None  # first backward wave: the drive starts
+        self.t_prev: int | None = None
+        self.seq = 0
+        self.seq_event = 0
+        self.sent = 0
+        self.ticks = 0
+        self.frames_decoded = 0
+        self.frames_invalid = 0
+        self.delay_fwd = Samples()
+        self.delay_back = Samples()
+        self.delay_fwd_raw = Samples()
+        self.delay_back_raw = Samples()
+        self.camera_ms = Samples()
+        self.camera_raw_ms = Samples()
+        self.mode = "?"
+        self.reading = None
+        self.frame_img = None
+        self.frame_age_ms: float | None = None
+        self._estop_prev = False
+        self._arm_prev = False
+        self.events_seen: list[dict] = []
+
+    # --- per period -------------------------------------------------------------
+
+    def on_backward(self, msg: wire.BackwardWave, t_recv: int) -> None:
+        self.w_l = (float(msg.w[0]), float(msg.w[1]))
+        self.last_back = (msg, t_recv)
+        if self.t_start is None:
+            self.t_start = t_recv
+        if msg.echo_seq >= 0 and msg.echo_t_send_ns:
+            ex = self.sync.add(msg.echo_t_send_ns, msg.echo_t_recv_ns, msg.t_send_ns, t_recv)
+            if ex is not None:
+                if msg.echo_seq != self._last_echo:
+                    self.delay_fwd.add(ex.forward_ns / 1e6)
+                    self.delay_fwd_raw.add((msg.echo_t_recv_ns - msg.echo_t_send_ns) / 1e6)
+                    self._last_echo = msg.echo_seq
+                self.delay_back.add(ex.backward_ns / 1e6)
+        self.delay_back_raw.add((t_recv - msg.t_send_ns) / 1e6)
+
+    def view(self) -> Measurement | None:
+        item = self.state.newest
+        if item is None:
+            return None
+        s = item[0]
+        return Measurement(X=s.x, Y=s.y, psi=s.yaw, vx=s.v, vy=s.vy, r=s.yaw_rate, delta=s.delta_applied)
+
+    def tick(self, now_ns: int) -> None:
+        item = self.back.take()
+        if item is not None:
+            self.on_backward(*item)
+        for ev, _t in self.events.drain():
+            self.mode = ev.mode.value
+            self.events_seen.append({"mode": ev.mode.value, "reason": ev.reason})
+        st = self.state.newest
+        if st is not None:
+            self.mode = st[0].mode.value
+        dt = 0.0 if self.t_prev is None else (now_ns - self.t_prev) / 1e9
+        self.t_prev = now_ns
+        t = 0.0 if self.t_start is None else (now_ns - self.t_start) / 1e9
+        if self.t_start is None:
+            from wavedrive.operator.inputs import Reading
+
+            reading = Reading(ready=False)  # no link yet: do not start the script clock
+        else:
+            reading = self.device.read(t, dt, self.y_l, self.view())
+        lead = getattr(self.device, "lead", None)
+        if lead is not None and self.t_start is not None:
+            reading, u_l, y_l = lead(t, self.core, self.w_l, self.view(), self.y_l[0])
+            x_l = reading.x_l
+        else:
+            x_l = reading.x_l
+            if not (math.isfinite(x_l[0]) and math.isfinite(x_l[1])):
+                x_l = (0.0, 0.0)
+            u_l, y_l = self.core.step(x_l, self.w_l)
+        self.reading = reading
+        self.y_l = (float(y_l[0]), float(y_l[1])) if math.isfinite(y_l[0]) and math.isfinite(y_l[1]) else self.y_l
+        if not (math.isfinite(u_l[0]) and math.isfinite(u_l[1])):
+            u_l = (0.0, 0.0)
+        lb = self.last_back
+        msg = wire.ForwardWave(
+            seq=self.seq, t_send_ns=self.clock(), u=(float(u_l[0]), float(u_l[1])),
+            echo_seq=lb[0].seq if lb else -1, echo_t_send_ns=lb[0].t_send_ns if lb else 0,
+            echo_t_recv_ns=lb[1] if lb else 0,
+        )
+        self.bus.publish(self.keys.pub(keys.FWD), wire.encode(msg), keys.FWD)
+        self.seq += 1
+        self.sent += 1
+        if reading.estop and not self._estop_prev:
+            self.publish_event(wire.Mode.STOPPED, "operator e-stop")
+        if reading.arm and not self._arm_prev and reading.ready:
+            self.publish_event(wire.Mode.ARMED, "operator arm")
+        self._estop_prev, self._arm_prev = reading.estop, reading.arm
+        if self.ticks % 5 == 0:
+            inp = wire.OperatorInput(
+                seq=self.ticks // 5, t_send_ns=self.clock(), F_l=_c(x_l[0], 1e6), ddelta_l=_c(x_l[1], 1e3),
+                steer=_c(reading.steer, 1.5), throttle=_c(reading.throttle, 1.5), brake=_c(reading.brake, 1.5),
+                v_l=_c(self.y_l[0], 1e3), r_l=_c(self.y_l[1], 1e3),
+                device=getattr(self.device, "name", "")[:256], ready=bool(reading.ready and reading.connected),
+            )
+            self.bus.publish(self.keys.pub(keys.INPUT), wire.encode(inp), keys.INPUT)
+        self.ticks += 1
+
+    def publish_event(self, mode: wire.Mode, reason: str) -> None:
+        ev = wire.ModeEvent(seq=self.seq_event, t_send_ns=self.clock(), origin="operator", mode=mode, reason=reason)
+        self.seq_event += 1
+        self.bus.publish(self.keys.pub(keys.OP_EVENT), wire.encode(ev), keys.OP_EVENT)
+
+    def on_frame(self, msg: wire.CameraFrame, t_recv: int) -> bool:
+        """Decode one frame (JPEG); returns whether it decoded. Latency is
+        recorded by `frame_shown` once it is on screen (or decoded, headless)."""
+        if not self.decode_frames:
+            return True
+        import cv2
+        import numpy as np
+
+        img = cv2.imdecode(np.frombuffer(msg.jpeg, np.uint8), cv2.IMREAD_COLOR)
+        if img is None or img.shape[1] != msg.width or img.shape[0] != msg.height:
+            self.frames_invalid += 1
+            self.rejects.add(self.keys.sub(keys.CAMERA), wire.Rejected("invalid", "JPEG does not decode to the stated size"))
+            return False
+        self.frames_decoded += 1
+        self.frame_img = img
+        return True
+
+    def frame_shown(self, msg: wire.CameraFrame, t_shown: int) -> None:
+        age = (t_shown - self.sync.to_local(msg.t_capture_ns)) / 1e6
+        self.frame_age_ms = age
+        self.camera_ms.add(age)
+        self.camera_raw_ms.add((t_shown - msg.t_capture_ns) / 1e6)
+
+    def link_state(self, now_ns: int) -> str:
+        if self.last_back is None:
+            return "waiting"
+        age = (now_ns - self.last_back[1]) / 1e9
+        return "up" if age < 0.2 else ("late" if age < 1.0 else "down")
+
+    def hud(self, now_ns: int):
+        from wavedrive.operator.display import Hud
+
+        st = self.state.newest
+        s = st[0] if st else None
+        r = self.reading
+        return Hud(
+            v_kmh=None if s is None else s.v * 3.6, v_ref_kmh=None if s is None else s.v_ref * 3.6,
+            v_l_kmh=self.y_l[0] * 3.6, link=self.link_state(now_ns),
+            delay_fwd_ms=self.delay_fwd.values[-1] if self.delay_fwd.values else None,
+            delay_back_ms=self.delay_back.values[-1] if self.delay_back.values else None,
+            frame_age_ms=self.frame_age_ms, mode=self.mode, device=getattr(self.device, "name", ""),
+            ready=bool(r and r.ready), e_lat_m=None if s is None else s.e_lat,
+        )
+
+    def summary(self) -> dict:
+        d = {
+            "ticks": self.ticks,
+            "control_msgs_sent": self.sent,
+            "back_msgs_received": self.back.accepted,
+            "back_msgs_stale": self.back.stale,
+            "state_msgs_received": self.state.accepted,
+            "frames_received": self.camera.accepted,
+            "frames_decoded": self.frames_decoded,
+            "frames_invalid": self.frames_invalid,
+            "rejected": self.rejects.as_dict(),
+            "rejected_total": self.rejects.total(),
+            "clock_offset_ms": round(self.sync.offset_ns / 1e6, 4),
+            "clock_min_rtt_ms": None if self.sync.min_rtt_ns is None else round(self.sync.min_rtt_ns / 1e6, 4),
+            "vehicle_mode": self.mode,
+            "vehicle_events": self.events_seen,
+            "device": getattr(self.device, "name", ""),
+            "driving_s": 0.0 if self.t_start is None or self.t_prev is None else round((self.t_prev - self.t_start) / 1e9, 3),
+        }
+        d.update(self.delay_fwd.summary("delay_fwd_ms"))
+        d.update(self.delay_back.summary("delay_back_ms"))
+        d.update(self.delay_fwd_raw.summary("delay_fwd_raw_ms"))
+        d.update(self.delay_back_raw.summary("delay_back_raw_ms"))
+        d.update(self.camera_ms.summary("camera_ms"))
+        d.update(self.camera_raw_ms.summary("camera_raw_ms"))
+        st = self.state.newest
+        if st is not None:
+            s = st[0]
+            d["vehicle_final"] = {"t": round(s.t, 3), "x": s.x, "y": s.y, "yaw": s.yaw, "v": s.v}
+        return d
+
+    def close(self) -> None:
+        for s in self._subs:
+            try:
+                s.close()
+            except Exception:
+                pass
+
+
+def _c(x: float, lim: float) -> float:
+    return float(min(max(x, -lim), lim)) if math.isfinite(x) else 0.0
+
+
+# --- the shell ---------------------------------------------------------------------
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    config.add_common_arguments(p)
+    p.add_argument("--driver", choices=("joystick", "keyboard", "scripted"), help="input device (overrides operator.driver)")
+    p.add_argument("--scenario", metavar="NAME", help="scripted driver's scenario: longitudinal, lateral, dlc (overrides operator.scenario)")
+    p.add_argument("--speed", type=float, metavar="KMH", help="scripted driver's target speed [km/h] (overrides operator.speed_kmh)")
+    p.add_argument("--preset", choices=("full", "scale"), help="vehicle parameters assumed (overrides operator.preset)")
+    p.add_argument("--headless", action="store_true", help="no window (frames are still decoded and timed)")
+    p.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S seconds of driving (0: until SIGTERM/SIGINT)")
+    p.add_argument("--summary", metavar="FILE", help="write a JSON summary here at exit ('-': stdout)")
+    p.add_argument("--calibrate", action="store_true", help="show raw wheel/pedal axes and write [operator.mapping] into --config FILE")
+    p.add_argument("--calibrate-seconds", type=float, default=4.0, metavar="S", help="length of each calibration step")
+
+
+def config_from_args(args: argparse.Namespace) -> config.Config:
+    cfg = config.from_args(args)
+    o: dict = {}
+    if args.driver:
+        o["driver"] = args.driver
+    if args.scenario:
+        o["scenario"] = args.scenario
+    if args.speed is not None:
+        o["speed_kmh"] = args.speed
+    if args.preset:
+        o["preset"] = args.preset
+    if args.headless:
+        o["headless"] = True
+    return config.merge(cfg, {"operator": o}, source="command line") if o else cfg
+
+
+def make_core(params, dt: float = 0.02):
+    from wavedrive.operator.core import OperatorCore
+
+    return OperatorCore(params, dt=dt)
+
+
+def main(cfg: config.Config, *, duration_s: float = 0.0, summary_path: str | None = None,
+         stop: bus_mod.StopFlag | None = None) -> int:
+    from wavedrive.common.params import preset
+    from wavedrive.operator.inputs import make_device
+
+    o = cfg.operator
+    params = preset(o.preset)
+    stop = stop or bus_mod.StopFlag()
+    notifier = sdnotify.Notifier()
+    clock = time.monotonic_ns
+    display = None
+    if not o.headless:
+        from wavedrive.operator.display import Display
+
+        display = Display(o.window_width, o.window_height, f"wavedrive {cfg.vehicle_id}")
+    elif o.driver != "scripted":
+        import pygame
+
+        pygame.display.init()  # joystick/keyboard need the event system even without a window
+    if o.driver == "keyboard" and display is None:
+        raise ValueError("the keyboard driver needs a window; use --driver scripted or joystick with --headless")
+    device = make_device(o.driver, cfg, params)
+    core = make_core(params, 1.0 / o.rate_hz)
+    period_ns = int(round(1e9 / o.rate_hz))
+    node = None
+    try:
+        with bus_mod.ZenohBus(cfg.network, clock=clock) as bus:
+            node = OperatorNode(cfg, bus, core, device, clock)
+            notifier.ready(f"operator {cfg.vehicle_id} {device.name}")
+            next_t = clock()
+            last_show = 0
+            wd_every = max(1, int((notifier.watchdog_interval_s() or 0.5) * o.rate_hz / 2))
+            while not stop.is_set():
+                now = clock()
+                if now < next_t:
+                    # Sleep on the camera stream until the next control deadline.
+                    if node.camera.wait((next_t - now) / 1e9):
+                        item = node.camera.take()
+                        if item is not None and node.on_frame(*item):
+                            if display is not None:
+                                display.set_frame(node.frame_img)
+                                display.show(node.hud(clock()))
+                                last_show = clock()
+                            node.frame_shown(item[0], clock())
+                        continue
+                if display is not None:
+                    if not display.pump():
+                        break
+                elif o.driver != "scripted":
+                    import pygame
+
+                    pygame.event.pump()
+                node.tick(clock())
+                next_t += period_ns
+                late = clock() - next_t
+                if late > period_ns:
+                    next_t += (late // period_ns + 1) * period_ns
+                if display is not None and clock() - last_show > 100_000_000:
+                    display.show(node.hud(clock()))
+                    last_show = clock()
+                if node.ticks % wd_every == 0:
+                    notifier.watchdog()
+                if duration_s > 0 and node.t_start is not None and clock() - node.t_start >= duration_s * 1e9:
+                    break
+            notifier.stopping()
+            node.publish_event(wire.Mode.STOPPED, "operator shutdown")  # stop now, not after the link timeout
+            node.close()
+    finally:
+        if display is not None:
+            display.close()
+    if node is not None and summary_path:
+        summ = node.summary()
+        if display is not None:
+            summ["display_flips"] = display.flips
+        text = json.dumps(summ)
+        if summary_path == "-":
+            print(text, flush=True)
+        else:
+            with open(summary_path, "w") as f:
+                f.write(text)
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        cfg = config_from_args(args)
+    except config.ConfigError as e:
+        print(f"wavedrive operator: {e}", file=sys.stderr)
+        return 2
+    if args.calibrate:
+        from wavedrive.operator import calibrate
+
+        return calibrate.run(cfg, args.config, args.calibrate_seconds)
+    stop = bus_mod.StopFlag()
+    bus_mod.install_signal_handlers(stop)
+    try:
+        return main(cfg, duration_s=args.duration, summary_path=args.summary, stop=stop)
+    except ValueError as e:
+        print(f"wavedrive operator: {e}", file=sys.stderr)
+        return 2

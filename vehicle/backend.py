@@ -1,0 +1,141 @@
+"""The actuator seam: what the vehicle loop drives, simulated or real.
+
+`ActuatorBackend` is the one interface between the 50 Hz loop and the car.
+`SimBackend` is the 3-DOF plant (`wavedrive.common.plant.Plant`) stepped in
+real time on an injected monotonic clock; the VESC backend (its own issue)
+implements the same Protocol over a serial port.
+
+Call order per period: ``measure()`` (the state now), then ``apply(cmd,
+fresh)`` with the gated command. ``fresh`` says whether the command follows a
+fresh forward wave (a real backend may refuse to hold a stale command).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Callable, Protocol, runtime_checkable
+
+from wavedrive.common.signals import Command, Environment, Measurement
+
+
+@runtime_checkable
+class ActuatorBackend(Protocol):
+    def apply(self, cmd: Command, fresh: bool) -> Command | None:
+        """Send F [N] and delta [rad] to the actuators; returns what was actually
+        applied after limits (None if the backend cannot tell). Non-finite
+        values must never reach hardware: a backend replaces them by a stop."""
+        ...
+
+    def measure(self) -> Measurement:
+        """The vehicle state now (pose, body velocities, yaw rate, steering angle)."""
+        ...
+
+    def safe_stop(self) -> None:
+        """Brake to a stop with the steering centred (idempotent; also on close)."""
+        ...
+
+    def faulted(self) -> str | None:
+        """A reason string while the backend is faulted (lost serial link, over
+        temperature...), else None."""
+        ...
+
+    def close(self) -> None:
+        """Stop and release the hardware."""
+        ...
+
+
+class SimBackend:
+    """The plant, advanced in real time: ``measure()`` integrates from the last
+    call to ``clock()`` with the last applied command (RK4 inside `Plant`).
+
+    ``params``: a `VehicleParams` preset. ``state``: initial plant state
+    (default at rest at the origin). ``env``: road/weather. ``clock``: monotonic
+    ns. ``max_gap_s``: a stall longer than this (a debugger, a suspended
+    process) is not integrated in one go; the plant advances by at most this
+    much per call so a hiccup cannot blow up the integrator. ``paused``: hold
+    the initial state until `start` (a scenario run starts its clock when the
+    car is first armed, as the deterministic simulator starts at t = 0).
+    ``env`` may be reassigned every period (scenario disturbances).
+    """
+
+    def __init__(self, params, state=None, env: Environment | None = None,
+                 clock: Callable[[], int] = time.monotonic_ns, max_gap_s: float = 0.1,
+                 paused: bool = False) -> None:
+        from wavedrive.common.plant import Plant
+
+        self.params = params
+        self.plant = Plant(params, state)
+        self.env = env or Environment()
+        self.clock = clock
+        self.max_gap_s = max_gap_s
+        self._t = clock()
+        self._cmd = Command(0.0, 0.0)
+        self._stopping = False
+        self.paused = paused
+
+    def start(self) -> None:
+        """Begin integrating (from now) if `paused`."""
+        if self.paused:
+            self.paused = False
+            self._t = self.clock()
+
+    def _advance(self) -> None:
+        now = self.clock()
+        if self.paused:
+            self._t = now
+            return
+        dt = (now - self._t) * 1e-9
+        self._t = now
+        if dt <= 0:
+            return
+        dt = min(dt, self.max_gap_s)
+        while dt > 1e-9:
+            h = min(dt, 0.02)
+            self.plant.step(self._cmd, self.env, h)
+            dt -= h
+
+    def measure(self) -> Measurement:
+        self._advance()
+        return self.plant.measurement()
+
+    def apply(self, cmd: Command, fresh: bool) -> Command:
+        self._advance()
+        if self._stopping:
+            cmd = self._stop_command()
+        elif not (math.isfinite(cmd.F) and math.isfinite(cmd.delta)):
+            cmd = self._stop_command()
+        F, d = self.plant.saturate(cmd)
+        self._cmd = Command(F, d)
+        return self._cmd
+
+    def _stop_command(self) -> Command:
+        return Command(F=self.params.F_min, delta=0.0)
+
+    def safe_stop(self) -> None:
+        self._advance()
+        self._stopping = True
+        self._cmd = Command(*self.plant.saturate(self._stop_command()))
+
+    def release(self) -> None:
+        """Leave the safe stop (after a re-arm)."""
+        self._stopping = False
+
+    def faulted(self) -> str | None:
+        return None
+
+    def close(self) -> None:
+        self.safe_stop()
+
+
+def make_backend(name: str, params, **kwargs) -> ActuatorBackend:
+    """``sim`` or ``vesc`` (the latter from `wavedrive.vehicle.vesc`, when installed)."""
+    if name == "sim":
+        return SimBackend(params, **kwargs)
+    if name == "vesc":
+        try:
+            from wavedrive.vehicle import vesc  # type: ignore[attr-defined]
+        except ImportError as e:
+            raise ValueError(f"backend 'vesc' is not available in this build ({e})") from None
+        return vesc.make_backend(params, **kwargs)
+    raise ValueError(f"unknown backend {name!r}; expected 'sim' or 'vesc'")

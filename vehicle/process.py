@@ -1,0 +1,473 @@
+"""`wavedrive vehicle`: the vehicle process.
+
+A 50 Hz loop on the monotonic clock, absolute deadlines (no drift):
+
+    measure -> newest valid forward wave u_f -> mode machine -> VehicleCore
+    (wave follower, trajectory module, tracking controller) -> mode gate ->
+    actuator backend; publish the backward wave w_f, state telemetry, events.
+
+A camera thread captures (or renders the simulated scene) and publishes JPEG
+frames at its own rate; it never delays the loop.
+
+`VehicleNode` is the logic of one period (given a bus, a backend, a core and
+a clock, so tests can drive it); `main(cfg, ...)` is the shell: Zenoh session,
+signals, sd_notify, the timed loop, a JSON summary at exit.
+
+Seams for other issues: `wavedrive.vehicle.modes.ModeMachine` (safety:
+watchdog, arming, e-stop), `VehicleNode.on_forward` (safety: MAC/replay
+checks before a wave is used), ``ActuatorBackend`` (vesc), `sdnotify` calls
+in `main` (deploy), the ``[network]`` publish/subscribe prefixes (netem).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import threading
+import time
+from typing import Callable
+
+from wavedrive.common import bus as bus_mod
+from wavedrive.common import config, keys, sdnotify, wire
+from wavedrive.common.clocksync import ClockSync
+from wavedrive.common.signals import Command, Measurement
+from wavedrive.common.stats import Samples, rss_mb
+from wavedrive.vehicle.modes import ModeMachine
+
+
+def tracking_errors(meas: Measurement, ref) -> tuple[float, float, float]:
+    """(e_lat [m], e_v [m/s], e_yaw [rad]) of the car against the reference:
+    cross-track error in the reference's frame (positive left of it), speed
+    error vx - v_xd, and wrapped yaw error."""
+    c, s = math.cos(ref.psi_d), math.sin(ref.psi_d)
+    dx, dy = meas.X - ref.X_d, meas.Y - ref.Y_d
+    e_lat = -s * dx + c * dy
+    e_v = meas.vx - ref.v_xd
+    e_yaw = (meas.psi - ref.psi_d + math.pi) % (2 * math.pi) - math.pi
+    return e_lat, e_v, e_yaw
+
+
+def _finite(*xs: float) -> bool:
+    return all(math.isfinite(x) for x in xs)
+
+
+class VehicleNode:
+    """One vehicle: call `tick(now_ns)` once per period.
+
+    ``cfg``: the `Config`. ``bus``: a `Bus`. ``backend``: an `ActuatorBackend`.
+    ``core``: a `VehicleCore`. ``params``: the `VehicleParams`. ``clock``:
+    monotonic ns (the same clock the bus stamps arrivals with).
+    """
+
+    def __init__(self, cfg: config.Config, bus, backend, core, params, clock: Callable[[], int] = time.monotonic_ns,
+                 scenario=None) -> None:
+        self.cfg, self.bus, self.backend, self.core, self.params = cfg, bus, backend, core, params
+        self.scenario = scenario  # a wavedrive.common.scenario.Scenario, or None
+        self.clock = clock
+        self.keys = cfg.keys()
+        self.rejects = wire.RejectCounter()
+        self._lock = threading.Lock()
+        self.fwd = bus_mod.MessageSlot(wire.ForwardWave, self.rejects, self._lock)
+        self.events = bus_mod.MessageQueue(wire.ModeEvent, self.rejects, self._lock)
+        self._subs = [
+            bus.subscribe(self.keys.sub(keys.FWD), self.fwd),
+            bus.subscribe(self.keys.sub(keys.OP_EVENT), self.events),
+        ]
+        self.mode = ModeMachine(cfg.vehicle.link_timeout_s, brake_force=params.F_min, auto_arm=cfg.vehicle.auto_arm)
+        self.t0 = clock()
+        self.u_f: tuple[float, float] | None = None  # None: the core holds its steady state
+        self.t_sc0: int | None = None  # scenario clock origin: first arming
+        self.max_path_err = 0.0
+        self.max_target_speed_err = 0.0
+        self.last_fwd: tuple[wire.ForwardWave, int] | None = None
+        self.sync = ClockSync()
+        self.pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.seq_back = 0
+        self.seq_state = 0
+        self.seq_event = 0
+        self.ticks = 0
+        self.nonfinite = 0
+        self.back_sent = 0
+        self.state_sent = 0
+        self.frames_sent = 0
+        self.fwd_used = 0
+        self.controller_us = Samples()
+        self.delay_fwd_ms = Samples()
+        self.delay_fwd_raw_ms = Samples()
+        self.max_e_lat = 0.0
+        self.max_e_v = 0.0
+        self.transitions: list[dict] = []
+        self._state_every = max(1, round(cfg.vehicle.rate_hz / cfg.vehicle.state_rate_hz))
+        self._core_reset = False
+        self.last_state: wire.VehicleState | None = None
+
+    # --- inputs ---------------------------------------------------------------
+
+    def on_forward(self, msg: wire.ForwardWave, t_recv_ns: int) -> bool:
+        """Accept a new forward wave (the safety issue adds MAC/replay/age checks
+        here); returns whether it is used."""
+        if not _finite(*msg.u):  # cannot happen after wire validation; belt and braces
+            return False
+        self.u_f = (float(msg.u[0]), float(msg.u[1]))
+        self.last_fwd = (msg, t_recv_ns)
+        self.fwd_used += 1
+        if msg.echo_seq >= 0 and msg.echo_t_send_ns:
+            ex = self.sync.add(msg.echo_t_send_ns, msg.echo_t_recv_ns, msg.t_send_ns, t_recv_ns)
+            if ex is not None:
+                # Vehicle is "local" here: the operator->vehicle leg is this exchange's backward leg.
+                self.delay_fwd_ms.add(ex.backward_ns / 1e6)
+        self.delay_fwd_raw_ms.add((t_recv_ns - msg.t_send_ns) / 1e6)
+        return True
+
+    def link_age_ns(self, now_ns: int) -> int | None:
+        return None if self.last_fwd is None else now_ns - self.last_fwd[1]
+
+    # --- one period -----------------------------------------------------------
+
+    def tick(self, now_ns: int) -> None:
+        meas = self.backend.measure()
+        item = self.fwd.take()
+        if item is not None:
+            self.on_forward(*item)
+        age = self.link_age_ns(now_ns)
+        fault = self.backend.faulted()
+        fault = (fault if isinstance(fault, str) else "backend fault") if fault else None
+        trans = []
+        for ev, _t in self.events.drain():
+            if ev.origin == "operator":
+                trans += self.mode.request(now_ns, ev.mode, ev.reason, age, fault)
+        trans += self.mode.update(now_ns, age, fault)
+        for tr in trans:
+            if tr.new == wire.Mode.ARMED:
+                if self.t_sc0 is None:
+                    self.t_sc0 = now_ns
+                    start = getattr(self.backend, "start", None)
+                    if start is not None:
+                        start()
+                self.core.reset(meas)
+                release = getattr(self.backend, "release", None)
+                if release is not None:
+                    release()
+            elif tr.old == wire.Mode.ARMED:
+                self.backend.safe_stop()
+        if not self._core_reset:
+            self.core.reset(meas)
+            self._core_reset = True
+        t_sc = None if self.t_sc0 is None else (now_ns - self.t_sc0) / 1e9
+        if self.scenario is not None and t_sc is not None and hasattr(self.backend, "env"):
+            self.backend.env = self.scenario.env(t_sc)
+
+        t_c = time.perf_counter_ns()
+        step = self.core.step(self.u_f, meas)
+        ctrl_us = (time.perf_counter_ns() - t_c) / 1e3
+        if getattr(step, "controller_us", 0.0):
+            ctrl_us = float(step.controller_us)  # the controller alone, timed by the core
+        self.controller_us.add(ctrl_us)
+
+        cmd = self.mode.gate(step.cmd)
+        if not _finite(cmd.F, cmd.delta):
+            self.nonfinite += 1
+            cmd = Command(F=self.params.F_min, delta=0.0)
+        fresh = self.mode.link_fresh(age)
+        if self.mode.armed:
+            applied = self.backend.apply(cmd, fresh) or cmd
+        else:
+            self.backend.safe_stop()
+            applied = cmd
+
+        w = step.w_f
+        if not _finite(*w):
+            self.nonfinite += 1
+            w = (0.0, 0.0)
+        last = self.last_fwd
+        back = wire.BackwardWave(
+            seq=self.seq_back, t_send_ns=self.clock(), w=(float(w[0]), float(w[1])),
+            echo_seq=last[0].seq if last else -1,
+            echo_t_send_ns=last[0].t_send_ns if last else 0,
+            echo_t_recv_ns=last[1] if last else 0,
+        )
+        self.bus.publish(self.keys.pub(keys.BACK), wire.encode(back), keys.BACK)
+        self.seq_back += 1
+        self.back_sent += 1
+
+        ref = step.ref
+        e_lat, e_v, e_yaw = tracking_errors(meas, ref)
+        if self.mode.armed and _finite(e_lat, e_v):
+            self.max_e_lat = max(self.max_e_lat, abs(e_lat))
+            self.max_e_v = max(self.max_e_v, abs(e_v))
+            if self.scenario is not None and t_sc is not None:
+                self.max_path_err = max(self.max_path_err, abs(meas.Y - self.scenario.target_y(meas.X)))
+                self.max_target_speed_err = max(self.max_target_speed_err, abs(meas.vx - self.scenario.target_speed(t_sc)))
+        self.pose = (meas.X, meas.Y, meas.psi)
+
+        if self.ticks % self._state_every == 0:
+            st = wire.VehicleState(
+                seq=self.seq_state, t_send_ns=self.clock(), t=(now_ns - self.t0) / 1e9,
+                x=meas.X, y=meas.Y, yaw=meas.psi, v=meas.vx, yaw_rate=meas.r, vy=meas.vy,
+                F_cmd=_clean(step.cmd.F), delta_cmd=_clean(step.cmd.delta),
+                F_applied=_clean(applied.F), delta_applied=_clean(applied.delta),
+                v_ref=_clean(ref.v_xd), x_ref=_clean(ref.X_d), y_ref=_clean(ref.Y_d),
+                e_lat=_clean(e_lat), e_v=_clean(e_v), e_yaw=_clean(e_yaw),
+                controller_us=min(ctrl_us, 1e9), mode=self.mode.mode,
+                link_age_ms=-1.0 if age is None else min(age / 1e6, 1e9),
+            )
+            try:
+                payload = wire.encode(st)
+            except Exception:
+                payload = None
+            if payload is not None:
+                self.bus.publish(self.keys.pub(keys.STATE), payload, keys.STATE)
+                self.seq_state += 1
+                self.state_sent += 1
+                self.last_state = st
+        for tr in trans:
+            self.publish_event(tr.new, tr.reason, tr.t_ns)
+        self.ticks += 1
+
+    def publish_event(self, mode: wire.Mode, reason: str, t_ns: int | None = None) -> None:
+        ev = wire.ModeEvent(seq=self.seq_event, t_send_ns=self.clock(), origin="vehicle", mode=mode, reason=reason[:256])
+        self.seq_event += 1
+        self.transitions.append({"t": round(((t_ns or self.clock()) - self.t0) / 1e9, 3), "mode": mode.value, "reason": reason})
+        self.bus.publish(self.keys.pub(keys.VEH_EVENT), wire.encode(ev), keys.VEH_EVENT)
+
+    def publish_frame(self, frame: int, t_cap: int, t_send: int, w: int, h: int, jpeg: bytes) -> None:
+        msg = wire.CameraFrame(frame=frame, t_capture_ns=t_cap, t_send_ns=t_send, width=w, height=h, jpeg=jpeg)
+        self.bus.publish(self.keys.pub(keys.CAMERA), wire.encode(msg), keys.CAMERA)
+        self.frames_sent += 1
+
+    def summary(self) -> dict:
+        d = {
+            "ticks": self.ticks,
+            "mode": self.mode.mode.value,
+            "control_msgs_received": self.fwd.accepted,
+            "control_msgs_used": self.fwd_used,
+            "control_msgs_stale": self.fwd.stale,
+            "back_msgs_sent": self.back_sent,
+            "state_msgs_sent": self.state_sent,
+            "frames_sent": self.frames_sent,
+            "nonfinite_commands": self.nonfinite,
+            "rejected": self.rejects.as_dict(),
+            "rejected_total": self.rejects.total(),
+            "max_tracking_lateral_error_m": round(self.max_e_lat, 4),
+            "max_tracking_speed_error_kmh": round(self.max_e_v * 3.6, 4),
+            "scenario_s": None if self.t_sc0 is None or self.last_state is None else round(self.last_state.t - (self.t_sc0 - self.t0) / 1e9, 3),
+            "clock_offset_ms": round(self.sync.offset_ns / 1e6, 4),
+            "transitions": self.transitions,
+        }
+        d.update(self.controller_us.summary("controller_us", digits=1))
+        d.update(self.delay_fwd_ms.summary("delay_fwd_ms"))
+        d.update(self.delay_fwd_raw_ms.summary("delay_fwd_raw_ms"))
+        if self.scenario is not None:
+            # The deterministic simulator's definitions: distance from the scenario's
+            # target path, and speed against the scenario's target speed.
+            d["max_lateral_error_m"] = round(self.max_path_err, 4)
+            d["max_speed_error_kmh"] = round(self.max_target_speed_err * 3.6, 4)
+        else:
+            d["max_lateral_error_m"] = d["max_tracking_lateral_error_m"]
+            d["max_speed_error_kmh"] = d["max_tracking_speed_error_kmh"]
+        if self.last_state is not None:
+            s = self.last_state
+            d["final"] = {"t": round(s.t, 3), "x": s.x, "y": s.y, "yaw": s.yaw, "v": s.v}
+        return d
+
+    def close(self) -> None:
+        for s in self._subs:
+            try:
+                s.close()
+            except Exception:
+                pass
+
+
+def _clean(x: float) -> float:
+    """Telemetry must encode: a non-finite diagnostic becomes 0 (the command
+    path has its own check; this is only what is shown)."""
+    return float(x) if math.isfinite(x) and abs(x) < 1e6 else 0.0
+
+
+# --- the shell -------------------------------------------------------------------
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    config.add_common_arguments(p)
+    p.add_argument("--backend", choices=("sim", "vesc"), help="actuator backend (overrides vehicle.backend)")
+    p.add_argument("--preset", choices=("full", "scale"), help="vehicle parameters (overrides vehicle.preset)")
+    p.add_argument("--controller", metavar="NAME", help="tracking controller (overrides controller.name)")
+    p.add_argument("--scenario", metavar="NAME", help="scenario: its road for the synthetic camera, its start and disturbances for the sim plant (overrides vehicle.scenario)")
+    p.add_argument("--speed", type=float, metavar="KMH", help="scenario speed [km/h] (overrides vehicle.speed_kmh)")
+    p.add_argument("--no-camera", action="store_true", help="do not stream camera frames")
+    p.add_argument("--camera-source", metavar="SRC", help="OpenCV VideoCapture device index or URL (overrides camera.source)")
+    p.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S seconds (0: run until SIGTERM/SIGINT)")
+    p.add_argument("--summary", metavar="FILE", help="write a JSON summary here at exit ('-': stdout)")
+    p.add_argument("--initial-speed", type=float, default=None, metavar="M/S", help="sim backend: start driving straight at this speed")
+
+
+def config_from_args(args: argparse.Namespace) -> config.Config:
+    cfg = config.from_args(args)
+    patch: dict = {"vehicle": {}, "camera": {}, "controller": {}}
+    if args.backend:
+        patch["vehicle"]["backend"] = args.backend
+    if args.preset:
+        patch["vehicle"]["preset"] = args.preset
+    if args.scenario:
+        patch["vehicle"]["scenario"] = args.scenario
+    if args.speed is not None:
+        patch["vehicle"]["speed_kmh"] = args.speed
+    if args.controller:
+        patch["controller"]["name"] = args.controller
+    if args.no_camera:
+        patch["camera"]["enabled"] = False
+    if args.camera_source is not None:
+        patch["camera"]["source"] = args.camera_source
+    return config.merge(cfg, patch, source="command line")
+
+
+def load_scenario(cfg: config.Config):
+    """The configured scenario, or None if the name is not a known scenario."""
+    try:
+        from wavedrive.common.scenario import build
+    except ImportError:
+        return None
+    try:
+        return build(cfg.vehicle.scenario, cfg.vehicle.speed_kmh)
+    except ValueError:
+        return None
+
+
+def make_core(cfg: config.Config, params):
+    from wavedrive.vehicle.core import VehicleCore
+
+    return VehicleCore(params, controller_name=cfg.controller.name, dt=1.0 / cfg.vehicle.rate_hz,
+                       timer=time.perf_counter_ns)
+
+
+def start_camera(cfg: config.Config, node: VehicleNode, params):
+    """The camera thread (synthetic render of the scenario, or VideoCapture)."""
+    from wavedrive.vehicle import camera
+
+    c = cfg.camera
+    if c.source:
+        cap = camera.CaptureCamera(c.source, c.width, c.height)
+        grab = cap.read
+    else:
+        cap = None
+        geo = camera.road_for(cfg.vehicle.scenario, params, cfg.vehicle.speed_kmh)
+        cam = camera.SyntheticCamera(geo, c.width, c.height, height_m=getattr(params, "camera_height", 1.3), fov_deg=c.fov_deg)
+        import numpy as np
+
+        buf = np.empty((c.height, c.width, 3), np.uint8)
+
+        def grab():
+            return cam.render(*node.pose, out=buf)
+
+    streamer = camera.CameraStreamer(grab, node.publish_frame, c.fps, c.quality)
+    streamer.start()
+    return streamer, cap
+
+
+def main(cfg: config.Config, *, duration_s: float = 0.0, summary_path: str | None = None,
+         initial_speed: float | None = None, stop: bus_mod.StopFlag | None = None) -> int:
+    from wavedrive.common.params import preset
+    from wavedrive.vehicle.backend import make_backend
+
+    params = preset(cfg.vehicle.preset)
+    stop = stop or bus_mod.StopFlag()
+    notifier = sdnotify.Notifier()
+    clock = time.monotonic_ns
+    scenario = load_scenario(cfg)
+    kwargs: dict = {}
+    if cfg.vehicle.backend == "sim":
+        v0 = initial_speed
+        if v0 is None and scenario is not None and cfg.vehicle.scenario_plant:
+            v0 = scenario.v0
+        if v0:
+            kwargs["state"] = (0.0, 0.0, 0.0, float(v0), 0.0, 0.0, 0.0)
+        kwargs["paused"] = scenario is not None and cfg.vehicle.scenario_plant
+        kwargs["clock"] = clock
+    backend = make_backend(cfg.vehicle.backend, params, **kwargs)
+    core = make_core(cfg, params)
+    period_ns = int(round(1e9 / cfg.vehicle.rate_hz))
+    period_err = Samples()
+    overruns = 0
+    streamer = cap = None
+    node = None
+    try:
+        with bus_mod.ZenohBus(cfg.network, clock=clock) as bus:
+            node = VehicleNode(cfg, bus, backend, core, params, clock,
+                               scenario=scenario if cfg.vehicle.scenario_plant else None)
+            node.publish_event(node.mode.mode, "boot")
+            if cfg.camera.enabled:
+                streamer, cap = start_camera(cfg, node, params)
+            notifier.ready(f"vehicle {cfg.vehicle_id} {cfg.vehicle.backend}")
+            wd_every = max(1, int((notifier.watchdog_interval_s() or 0.5) * cfg.vehicle.rate_hz / 2))
+            t_end = clock() + int(duration_s * 1e9) if duration_s > 0 else None
+            next_t = clock()
+            while not stop.is_set():
+                now = clock()
+                if now < next_t:
+                    time.sleep((next_t - now) / 1e9)
+                    now = clock()
+                period_err.add((now - next_t) / 1e6)
+                try:
+                    node.tick(now)
+                except Exception as e:  # a bug in one period must brake the car, not kill the loop
+                    backend.safe_stop()
+                    print(f"wavedrive vehicle: period failed: {e!r}", file=sys.stderr)
+                next_t += period_ns
+                late = clock() - next_t
+                if late > period_ns:  # overran by more than a period: re-phase, do not burst
+                    overruns += 1
+                    next_t += (late // period_ns + 1) * period_ns
+                if node.ticks % wd_every == 0:
+                    notifier.watchdog()
+                if t_end is not None and now >= t_end:
+                    break
+            notifier.stopping()
+            backend.safe_stop()
+            node.publish_event(wire.Mode.STOPPED if node.mode.mode == wire.Mode.ARMED else node.mode.mode, "shutdown")
+            if streamer is not None:
+                streamer.stop()
+                streamer.join(timeout=2)
+            node.close()
+    finally:
+        try:
+            backend.close()
+        except Exception:
+            pass
+        if cap is not None:
+            cap.close()
+    if node is not None:
+        summ = node.summary()
+        summ.update(period_err.summary("loop_period_error_ms"))
+        summ["loop_overruns"] = overruns
+        summ["rss_mb"] = round(rss_mb(), 1)
+        if streamer is not None:
+            summ["camera_failed"] = streamer.failed
+            enc = Samples()
+            for x in streamer.encode_ms:
+                enc.add(x)
+            summ.update(enc.summary("camera_encode_ms"))
+        if summary_path:
+            text = json.dumps(summ)
+            if summary_path == "-":
+                print(text, flush=True)
+            else:
+                with open(summary_path, "w") as f:
+                    f.write(text)
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        cfg = config_from_args(args)
+    except config.ConfigError as e:
+        print(f"wavedrive vehicle: {e}", file=sys.stderr)
+        return 2
+    stop = bus_mod.StopFlag()
+    bus_mod.install_signal_handlers(stop)
+    try:
+        return main(cfg, duration_s=args.duration, summary_path=args.summary, initial_speed=args.initial_speed, stop=stop)
+    except ValueError as e:
+        print(f"wavedrive vehicle: {e}", file=sys.stderr)
+        return 2
