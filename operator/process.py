@@ -85,8 +85,6 @@ class OperatorNode:
     def on_backward(self, msg: wire.BackwardWave, t_recv: int) -> None:
         self.w_l = (float(msg.w[0]), float(msg.w[1]))
         self.last_back = (msg, t_recv)
-        if self.t_start is None:
-            self.t_start = t_recv
         if msg.echo_seq >= 0 and msg.echo_t_send_ns:
             ex = self.sync.add(msg.echo_t_send_ns, msg.echo_t_recv_ns, msg.t_send_ns, t_recv)
             if ex is not None:
@@ -108,6 +106,8 @@ class OperatorNode:
         item = self.back.take()
         if item is not None:
             self.on_backward(*item)
+            if self.t_start is None:
+                self.t_start = now_ns  # the drive starts on this period (t = 0)
         for ev, _t in self.events.drain():
             self.mode = ev.mode.value
             self.events_seen.append({"mode": ev.mode.value, "reason": ev.reason})
@@ -117,14 +117,16 @@ class OperatorNode:
         dt = 0.0 if self.t_prev is None else (now_ns - self.t_prev) / 1e9
         self.t_prev = now_ns
         t = 0.0 if self.t_start is None else (now_ns - self.t_start) / 1e9
+        lead = getattr(self.device, "lead", None)
         if self.t_start is None:
             from wavedrive.operator.inputs import Reading
 
             reading = Reading(ready=False)  # no link yet: do not start the script clock
-        else:
+            lead = None
+        elif lead is None:
             reading = self.device.read(t, dt, self.y_l, self.view())
-        lead = getattr(self.device, "lead", None)
-        if lead is not None and self.t_start is not None:
+        if lead is not None:
+            # The scripted driver solves its algebraic loop with the leader itself.
             reading, u_l, y_l = lead(t, self.core, self.w_l, self.view(), self.y_l[0])
             x_l = reading.x_l
         else:

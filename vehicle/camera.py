@@ -220,14 +220,14 @@ class CameraStreamer(threading.Thread):
         self.period_ns = int(1e9 / fps)
         self.quality = quality
         self.clock = clock
-        self._stop = threading.Event()
+        self._halt = threading.Event()
         self.sent = 0
         self.failed = 0
         self.encode_ms: list[float] = []
         self.error: str | None = None
 
     def stop(self) -> None:
-        self._stop.set()
+        self._halt.set()
 
     def run(self) -> None:
         import cv2
@@ -235,10 +235,10 @@ class CameraStreamer(threading.Thread):
         params = [int(cv2.IMWRITE_JPEG_QUALITY), int(self.quality)]
         next_t = self.clock()
         n = 0
-        while not self._stop.is_set():
+        while not self._halt.is_set():
             now = self.clock()
             if now < next_t:
-                if self._stop.wait((next_t - now) / 1e9):
+                if self._halt.wait((next_t - now) / 1e9):
                     break
             next_t += self.period_ns
             if self.clock() > next_t:  # fell behind by a whole frame: skip, do not burst

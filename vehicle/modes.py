@@ -6,7 +6,9 @@ the process publishes the `Transition` events this returns.
 Current policy (lab default; the safety issue replaces it with the graded
 watchdog, explicit arming, authenticated e-stop):
 
-- boot in DISARMED; with ``auto_arm`` the first fresh forward wave arms;
+- boot in DISARMED; with ``auto_arm`` the first fresh forward wave that
+  echoes a backward wave arms (the link works both ways: the operator hears
+  the car, and its driver clock starts on that same period);
 - ARMED -> STOPPED (latched) when the newest forward wave is older than
   ``link_timeout_s`` on the vehicle's own clock;
 - an operator ModeEvent requesting ARMED re-arms from DISARMED/STOPPED if the
@@ -53,17 +55,18 @@ class ModeMachine:
     def link_fresh(self, link_age_ns: int | None) -> bool:
         return link_age_ns is not None and link_age_ns <= self.link_timeout_ns
 
-    def update(self, t_ns: int, link_age_ns: int | None, fault: str | None) -> list[Transition]:
+    def update(self, t_ns: int, link_age_ns: int | None, fault: str | None, two_way: bool = True) -> list[Transition]:
         """One period: ``link_age_ns`` of the newest valid forward wave (None: none
-        yet), ``fault``: the backend's fault reason. Returns the transitions."""
+        yet), ``fault``: the backend's fault reason, ``two_way``: that wave
+        echoes one of ours. Returns the transitions."""
         if fault:
             self.fault_reason = fault
             self._go(t_ns, Mode.FAULT, f"backend fault: {fault}")
         elif self.mode == Mode.ARMED and not self.link_fresh(link_age_ns):
             self._go(t_ns, Mode.STOPPED, "link timeout: no forward wave for "
                      f"{(link_age_ns or 0) / 1e6:.0f} ms")
-        elif self.mode == Mode.DISARMED and self.auto_arm and self.link_fresh(link_age_ns):
-            self._go(t_ns, Mode.ARMED, "auto-arm: link fresh")
+        elif self.mode == Mode.DISARMED and self.auto_arm and two_way and self.link_fresh(link_age_ns):
+            self._go(t_ns, Mode.ARMED, "auto-arm: link up both ways")
         out, self._pending = self._pending, []
         return out
 

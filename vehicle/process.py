@@ -138,7 +138,8 @@ class VehicleNode:
         for ev, _t in self.events.drain():
             if ev.origin == "operator":
                 trans += self.mode.request(now_ns, ev.mode, ev.reason, age, fault)
-        trans += self.mode.update(now_ns, age, fault)
+        two_way = self.last_fwd is not None and self.last_fwd[0].echo_seq >= 0
+        trans += self.mode.update(now_ns, age, fault, two_way)
         for tr in trans:
             if tr.new == wire.Mode.ARMED:
                 if self.t_sc0 is None:
