@@ -37,6 +37,11 @@ from wavedrive.common.stats import Samples, rss_mb
 from wavedrive.vehicle.modes import ModeMachine
 
 
+#: Periods excluded from the period-error statistics: the first second runs
+#: lazy imports, publisher declarations and the controller's first steps.
+WARMUP_TICKS = 50
+
+
 def tracking_errors(meas: Measurement, ref) -> tuple[float, float, float]:
     """(e_lat [m], e_v [m/s], e_yaw [rad]) of the car against the reference:
     cross-track error in the reference's frame (positive left of it), speed
@@ -390,6 +395,7 @@ def main(cfg: config.Config, *, duration_s: float = 0.0, summary_path: str | Non
     core = make_core(cfg, params)
     period_ns = int(round(1e9 / cfg.vehicle.rate_hz))
     period_err = Samples()
+    late_ticks: list[tuple[int, float]] = []
     overruns = 0
     streamer = cap = None
     node = None
@@ -409,7 +415,11 @@ def main(cfg: config.Config, *, duration_s: float = 0.0, summary_path: str | Non
                 if now < next_t:
                     time.sleep((next_t - now) / 1e9)
                     now = clock()
-                period_err.add((now - next_t) / 1e6)
+                err_ms = (now - next_t) / 1e6
+                if node.ticks >= WARMUP_TICKS:
+                    period_err.add(err_ms)
+                if err_ms > 2.0 and len(late_ticks) < 20:
+                    late_ticks.append((node.ticks, round(err_ms, 2)))
                 try:
                     node.tick(now)
                 except Exception as e:  # a bug in one period must brake the car, not kill the loop
@@ -442,6 +452,8 @@ def main(cfg: config.Config, *, duration_s: float = 0.0, summary_path: str | Non
         summ = node.summary()
         summ.update(period_err.summary("loop_period_error_ms"))
         summ["loop_overruns"] = overruns
+        summ["loop_late_ticks"] = late_ticks  # (tick, ms late) of the first periods more than 2 ms late
+        summ["loop_warmup_ticks"] = WARMUP_TICKS
         summ["rss_mb"] = round(rss_mb(), 1)
         if streamer is not None:
             summ["camera_failed"] = streamer.failed

@@ -1,0 +1,281 @@
+"""`wavedrive demo`: a simulated vehicle and an operator on this machine, over Zenoh.
+
+Starts ``wavedrive vehicle`` (sim backend, synthetic camera) and ``wavedrive
+operator`` as separate processes (fresh interpreters: no fork with an open
+session), connected peer-to-peer on loopback with multicast scouting off.
+With a display: a window, and a joystick if one is plugged in, else the
+keyboard. Without one (or with ``--headless``): the scripted driver drives the
+lane change. A live status line goes to stderr; at the end a summary (or with
+``--json`` one JSON object on stdout). Ctrl-C stops both children cleanly.
+
+Delay injection (issue 5): ``--delay SPEC`` puts ``wavedrive netem`` between
+the two ends, once that command exists: both ends then publish under
+`keys.NETEM_IN` and subscribe under `keys.NETEM_OUT`, and netem bridges the
+two key spaces (`netem_command` builds its command line). Without ``--delay``
+the ends talk directly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+
+from wavedrive.common import keys
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--headless", action="store_true", help="no window; the scripted driver drives")
+    p.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S seconds of driving (0: until Ctrl-C; headless default 20)")
+    p.add_argument("--json", action="store_true", help="print one JSON object with the results")
+    p.add_argument("--scenario", default="lateral", help="scenario (lateral: a lane change; longitudinal)")
+    p.add_argument("--speed", type=float, default=60.0, metavar="KMH", help="scenario speed [km/h]")
+    p.add_argument("--preset", choices=("full", "scale"), default="full")
+    p.add_argument("--controller", default="rbfn", help="tracking controller on the vehicle")
+    p.add_argument("--driver", choices=("auto", "joystick", "keyboard", "scripted"), default="auto")
+    p.add_argument("--delay", metavar="SPEC", help="put netem between the ends with this delay model (e.g. gev, const:100); needs `wavedrive netem`")
+    p.add_argument("--no-camera", action="store_true", help="do not stream camera frames")
+    p.add_argument("--camera-size", default="640x480", metavar="WxH", help="camera frame size")
+    p.add_argument("--camera-fps", type=float, default=30.0, metavar="FPS")
+    p.add_argument("--vehicle-id", default="demo", help="vehicle id (key namespace)")
+    p.add_argument("--quiet", action="store_true", help="no live status line")
+
+
+def have_display() -> bool:
+    if os.environ.get("SDL_VIDEODRIVER") == "dummy":
+        return False
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def choose_driver(requested: str, headless: bool) -> str:
+    if requested != "auto":
+        return requested
+    if headless:
+        return "scripted"
+    try:
+        os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+        import pygame
+
+        pygame.joystick.init()
+        n = pygame.joystick.get_count()
+        pygame.joystick.quit()
+        return "joystick" if n else "keyboard"
+    except Exception:
+        return "keyboard"
+
+
+def netem_available() -> bool:
+    from wavedrive.common.cli import COMMANDS
+
+    return "netem" in COMMANDS
+
+
+def netem_command(delay: str, endpoint: str, vehicle_id: str) -> list[str]:
+    """The netem process between the ends (issue 5's command-line contract)."""
+    return [sys.executable, "-m", "wavedrive.common", "netem", "--from", f"{keys.NETEM_IN}/{vehicle_id}",
+            "--to", f"{keys.NETEM_OUT}/{vehicle_id}", "--delay", delay, "--connect", endpoint]
+
+
+def _net_config_file(tmp: str, via_netem: bool) -> str:
+    """A config file with the key-space switch for netem (empty otherwise)."""
+    path = os.path.join(tmp, "net.toml")
+    with open(path, "w") as f:
+        if via_netem:
+            f.write(f'[network]\npublish_prefix = "{keys.NETEM_IN}"\nsubscribe_prefix = "{keys.NETEM_OUT}"\n')
+    return path
+
+
+def run(args: argparse.Namespace) -> int:
+    headless = args.headless or not have_display()
+    driver = choose_driver(args.driver, headless)
+    if headless and driver == "keyboard":
+        print("wavedrive demo: the keyboard needs a window; use --driver scripted", file=sys.stderr)
+        return 2
+    duration = args.duration or (20.0 if headless else 0.0)
+    if args.delay and not netem_available():
+        print("wavedrive demo: --delay needs the `wavedrive netem` command, which this build does not have", file=sys.stderr)
+        return 2
+    try:
+        w, h = (int(x) for x in args.camera_size.lower().split("x"))
+    except ValueError:
+        print(f"wavedrive demo: --camera-size {args.camera_size!r}: expected WxH, e.g. 640x480", file=sys.stderr)
+        return 2
+    port = _free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    env = dict(os.environ)
+    env.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+    if headless:
+        env["SDL_VIDEODRIVER"] = env.get("SDL_VIDEODRIVER", "dummy") if not have_display() else env.get("SDL_VIDEODRIVER", "")
+    env.pop("NOTIFY_SOCKET", None)  # the children are not the service; the demo is
+    py = [sys.executable, "-m", "wavedrive.common"]
+    with tempfile.TemporaryDirectory(prefix="wavedrive-demo-") as tmp:
+        cfg_path = _net_config_file(tmp, bool(args.delay))
+        # The camera section goes into the same file for the vehicle.
+        veh_cfg = os.path.join(tmp, "vehicle.toml")
+        with open(cfg_path) as src, open(veh_cfg, "w") as dst:
+            dst.write(src.read())
+            dst.write(f"[camera]\nwidth = {w}\nheight = {h}\nfps = {args.camera_fps}\n")
+        veh_summary = os.path.join(tmp, "vehicle.json")
+        op_summary = os.path.join(tmp, "operator.json")
+        vehicle = [*py, "vehicle", "--config", veh_cfg, "--vehicle-id", args.vehicle_id, "--listen", ep,
+                   "--backend", "sim", "--preset", args.preset, "--controller", args.controller,
+                   "--scenario", args.scenario, "--speed", str(args.speed), "--summary", veh_summary]
+        if args.no_camera:
+            vehicle.append("--no-camera")
+        operator = [*py, "operator", "--config", cfg_path, "--vehicle-id", args.vehicle_id, "--connect", ep,
+                    "--driver", driver, "--scenario", args.scenario, "--speed", str(args.speed),
+                    "--preset", args.preset, "--summary", op_summary]
+        if headless:
+            operator.append("--headless")
+        if duration:
+            operator += ["--duration", str(duration)]
+        procs: dict[str, subprocess.Popen] = {}
+        interrupted = False
+        old_int = signal.getsignal(signal.SIGINT)
+        old_term = signal.getsignal(signal.SIGTERM)
+        stop = {"flag": False}
+
+        def on_signal(signum, frame):
+            stop["flag"] = True
+
+        signal.signal(signal.SIGINT, on_signal)
+        signal.signal(signal.SIGTERM, on_signal)
+        t0 = time.monotonic()
+        try:
+            procs["vehicle"] = subprocess.Popen(vehicle, env=env, stdin=subprocess.DEVNULL, start_new_session=True)
+            if args.delay:
+                procs["netem"] = subprocess.Popen(netem_command(args.delay, ep, args.vehicle_id), env=env,
+                                                  stdin=subprocess.DEVNULL, start_new_session=True)
+            procs["operator"] = subprocess.Popen(operator, env=env, stdin=subprocess.DEVNULL, start_new_session=True)
+            status = None if args.quiet else _Status(ep, args.vehicle_id, bool(args.delay))
+            try:
+                while not stop["flag"]:
+                    if procs["operator"].poll() is not None:
+                        break
+                    if procs["vehicle"].poll() is not None:
+                        print("\nwavedrive demo: the vehicle process exited early", file=sys.stderr)
+                        break
+                    if status is not None:
+                        status.print_line(time.monotonic() - t0)
+                    time.sleep(0.25)
+            finally:
+                if status is not None:
+                    status.close()
+            interrupted = stop["flag"]
+        finally:
+            # The operator first (it sends its stop event), then netem, then the vehicle.
+            for name in ("operator", "netem", "vehicle"):
+                p = procs.get(name)
+                if p is not None and p.poll() is None:
+                    p.send_signal(signal.SIGTERM)
+                    try:
+                        p.wait(timeout=10)
+                    except subprocess.TimeoutExpired:
+                        p.kill()
+                        p.wait()
+            signal.signal(signal.SIGINT, old_int)
+            signal.signal(signal.SIGTERM, old_term)
+        elapsed = time.monotonic() - t0
+        veh = _read(veh_summary)
+        op = _read(op_summary)
+    result = summarise(veh, op, elapsed)
+    result["driver"] = driver
+    result["headless"] = headless
+    result["netem"] = bool(args.delay)
+    result["interrupted"] = interrupted
+    result["exit_codes"] = {n: p.returncode for n, p in procs.items()}
+    if args.json:
+        print(json.dumps(result), flush=True)
+    else:
+        print(file=sys.stderr)
+        for k in ("duration_s", "control_msgs_sent", "control_msgs_received", "frames_sent", "frames_received",
+                  "delay_fwd_ms_p50", "delay_back_ms_p50", "camera_ms_p50", "max_lateral_error_m",
+                  "max_speed_error_kmh", "vehicle_mode"):
+            print(f"{k:>24}: {result.get(k)}")
+    ok = bool(veh) and bool(op) and all(c == 0 for c in result["exit_codes"].values())
+    return 0 if ok else 1
+
+
+def _read(path: str) -> dict:
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except (OSError, ValueError):
+        return {}
+
+
+def summarise(veh: dict, op: dict, elapsed: float) -> dict:
+    """The demo's JSON: the figures of both ends (None where one is missing)."""
+    g = lambda d, k: d.get(k)  # noqa: E731
+    return {
+        "duration_s": op.get("driving_s", round(elapsed, 3)),
+        "wall_s": round(elapsed, 3),
+        "control_msgs_sent": g(op, "control_msgs_sent"),
+        "control_msgs_received": g(veh, "control_msgs_received"),
+        "back_msgs_sent": g(veh, "back_msgs_sent"),
+        "back_msgs_received": g(op, "back_msgs_received"),
+        "frames_sent": g(veh, "frames_sent"),
+        "frames_received": g(op, "frames_received"),
+        "frames_decoded": g(op, "frames_decoded"),
+        "delay_fwd_ms_p50": g(op, "delay_fwd_ms_p50"),
+        "delay_fwd_ms_p99": g(op, "delay_fwd_ms_p99"),
+        "delay_back_ms_p50": g(op, "delay_back_ms_p50"),
+        "delay_back_ms_p99": g(op, "delay_back_ms_p99"),
+        "clock_offset_ms": g(op, "clock_offset_ms"),
+        "camera_ms_p50": g(op, "camera_ms_p50"),
+        "camera_ms_p99": g(op, "camera_ms_p99"),
+        "max_lateral_error_m": g(veh, "max_lateral_error_m"),
+        "max_speed_error_kmh": g(veh, "max_speed_error_kmh"),
+        "max_tracking_lateral_error_m": g(veh, "max_tracking_lateral_error_m"),
+        "loop_period_error_ms_p99": g(veh, "loop_period_error_ms_p99"),
+        "controller_us_p50": g(veh, "controller_us_p50"),
+        "vehicle_rss_mb": g(veh, "rss_mb"),
+        "vehicle_mode": g(veh, "mode"),
+        "vehicle_final": g(veh, "final"),
+        "rejected": (veh.get("rejected_total") or 0) + (op.get("rejected_total") or 0) if veh or op else None,
+        "vehicle": veh,
+        "operator": op,
+    }
+
+
+class _Status:
+    """The live status line, from the vehicle's state telemetry (its own session)."""
+
+    def __init__(self, endpoint: str, vehicle_id: str, via_netem: bool) -> None:
+        from wavedrive.common import bus as bus_mod
+        from wavedrive.common import config, wire
+
+        self.wire = wire
+        net = config.NetworkConfig(connect=[endpoint])
+        self.bus = bus_mod.ZenohBus(net)
+        prefix = keys.NETEM_OUT if via_netem else keys.DEFAULT_PREFIX
+        k = keys.Keys(vehicle_id, prefix, prefix)
+        self.rejects = wire.RejectCounter()
+        self.state = bus_mod.MessageSlot(wire.VehicleState, self.rejects)
+        self.bus.subscribe(k.sub(keys.STATE), self.state)
+
+    def print_line(self, t: float) -> None:
+        item = self.state.newest
+        if item is None:
+            line = f"\r[{t:5.1f} s] waiting for the vehicle..."
+        else:
+            s = item[0]
+            line = (f"\r[{t:5.1f} s] {s.mode.value:<8} v {s.v * 3.6:5.1f} km/h  ref {s.v_ref * 3.6:5.1f}  "
+                    f"x {s.x:7.1f} y {s.y:5.2f} m  e_lat {s.e_lat:+.2f} m  link {s.link_age_ms:5.1f} ms  ctrl {s.controller_us:5.0f} us")
+        sys.stderr.write(line)
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        self.bus.close()

@@ -1,0 +1,66 @@
+import cv2
+import numpy as np
+
+from wavedrive.vehicle import camera
+
+
+def _white(img):
+    return int(((img[:, :, 0] > 230) & (img[:, :, 1] > 230) & (img[:, :, 2] > 230)).sum())
+
+
+def test_synthetic_camera_sees_the_lane_and_moves_with_the_car():
+    geo = camera.road_for("lateral", None, 60.0)
+    assert len(geo.lines) >= 3 and any(geo.dashed)
+    cam = camera.SyntheticCamera(geo, 320, 240, height_m=1.3)
+    straight = cam.render(0.0, 0.0, 0.0).copy()
+    assert straight.shape == (240, 320, 3)
+    assert _white(straight) > 200  # lane markings drawn
+    sky = straight[:50].reshape(-1, 3).mean(axis=0)
+    assert abs(sky - np.array(cam.SKY)).max() < 5
+    # Centred in the lane, the markings are symmetric about the image centre.
+    lower = straight[200:]
+    white = np.argwhere((lower > 230).all(axis=2))[:, 1]
+    assert white.min() < 160 < white.max()
+    shifted = cam.render(0.0, 1.0, 0.0)
+    assert np.abs(shifted.astype(int) - straight.astype(int)).sum() > 10_000
+    turned = cam.render(0.0, 0.0, np.pi)  # looking backwards along the road
+    assert _white(turned) > 0
+
+
+def test_frames_encode_and_decode():
+    cam = camera.SyntheticCamera(camera.straight_road(), 640, 480)
+    img = cam.render(10.0, 0.0, 0.05)
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 80])
+    assert ok and 5_000 < len(buf) < 200_000
+    back = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    assert back.shape == img.shape and np.abs(back.astype(int) - img.astype(int)).mean() < 8
+
+
+def test_streamer_publishes_at_rate_and_survives_failures():
+    import threading
+    import time
+
+    got = []
+    n = {"i": 0}
+
+    def grab():
+        n["i"] += 1
+        if n["i"] % 3 == 0:
+            return None  # a dropped capture
+        return np.zeros((48, 64, 3), np.uint8)
+
+    done = threading.Event()
+
+    def publish(frame, t_cap, t_send, w, h, jpeg):
+        got.append((frame, t_cap, t_send, w, h, len(jpeg)))
+        if len(got) >= 10:
+            done.set()
+
+    s = camera.CameraStreamer(grab, publish, fps=100, quality=50)
+    s.start()
+    assert done.wait(5)
+    s.stop()
+    s.join(2)
+    assert [g[0] for g in got[:10]] == list(range(10))
+    assert all(g[2] >= g[1] and g[3:5] == (64, 48) for g in got)
+    assert s.failed >= 3
