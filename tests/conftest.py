@@ -1,6 +1,5 @@
 import os
 import socket
-import sys
 
 import pytest
 
@@ -26,4 +25,3 @@ def child_env() -> dict:
     return env
 
 
-WAVEDRIVE = [sys.executable, "-m", "wavedrive.common"]

@@ -258,6 +258,7 @@ class VehicleNode:
             "rejected_total": self.rejects.total(),
             "max_tracking_lateral_error_m": round(self.max_e_lat, 4),
             "max_tracking_speed_error_kmh": round(self.max_e_v * 3.6, 4),
+            "scenario_start_s": None if self.t_sc0 is None else round((self.t_sc0 - self.t0) / 1e9, 4),
             "scenario_s": None if self.t_sc0 is None or self.last_state is None else round(self.last_state.t - (self.t_sc0 - self.t0) / 1e9, 3),
             "clock_offset_ms": round(self.sync.offset_ns / 1e6, 4),
             "transitions": self.transitions,

@@ -1,0 +1,200 @@
+"""Real processes over real Zenoh on loopback (multicast scouting off, explicit endpoints)."""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import msgspec
+import pytest
+
+from wavedrive.common import bus as bus_mod
+from wavedrive.common import config, keys, wire
+
+
+WAVEDRIVE = [sys.executable, "-m", "wavedrive.common"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _start(args, env, **kw):
+    return subprocess.Popen([*WAVEDRIVE, *args], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def _finish(p, timeout=30):
+    out, err = p.communicate(timeout=timeout)
+    assert p.returncode == 0, f"exit {p.returncode}\n{err[-3000:]}"
+    return out, err
+
+
+def _drive(tmp_path, child_env, seconds, extra_vehicle=(), extra_operator=(), during=None):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    op_ep = f"tcp/127.0.0.1:{free_port()}"  # the operator listens too, so a third session can reach it
+    vs, os_ = tmp_path / "veh.json", tmp_path / "op.json"
+    veh = _start(["vehicle", "--listen", ep, "--scenario", "lateral", "--speed", "60", "--summary", str(vs), *extra_vehicle], child_env)
+    op = _start(["operator", "--connect", ep, "--listen", op_ep, "--driver", "scripted", "--scenario", "lateral", "--speed", "60",
+                 "--headless", "--duration", str(seconds), "--summary", str(os_), *extra_operator], child_env)
+    try:
+        if during is not None:
+            during([ep, op_ep])
+        _finish(op, timeout=seconds + 30)
+    finally:
+        if veh.poll() is None:
+            veh.send_signal(signal.SIGTERM)
+    _finish(veh)
+    return json.loads(vs.read_text()), json.loads(os_.read_text())
+
+
+def test_two_processes_drive_the_lane_change_like_the_simulator(tmp_path, child_env):
+    from wavedrive.common.scenario import build
+    from wavedrive.vehicle.sim import simulate
+
+    veh, op = _drive(tmp_path, child_env, 8.0)
+    # The link carried the control stream both ways and the camera.
+    assert veh["control_msgs_received"] >= 0.9 * op["control_msgs_sent"] > 300
+    assert op["back_msgs_received"] > 300 and op["frames_decoded"] > 100 and op["frames_invalid"] == 0
+    assert veh["rejected_total"] == 0 and op["rejected_total"] == 0 and veh["nonfinite_commands"] == 0
+    assert [t["mode"] for t in veh["transitions"]][:2] == ["DISARMED", "ARMED"]  # boot, then armed
+    # Delay measured from round trips agrees with the shared monotonic clock (same machine).
+    assert abs(op["clock_offset_ms"]) < 1.0
+    assert abs(op["delay_fwd_ms_p50"] - op["delay_fwd_raw_ms_p50"]) < 0.5
+    assert abs(op["delay_back_ms_p50"] - op["delay_back_raw_ms_p50"]) < 0.5
+    assert op["delay_fwd_ms_p50"] < 5 and op["delay_back_ms_p50"] < 5
+    # The car tracked: in the target lane, near the simulator's trajectory.
+    ref = simulate(build("lateral", 60.0), delay="const:0", seed=0)
+    fin = op["vehicle_final"]  # the last state the operator saw while driving
+    t_sc = fin["t"] - veh["scenario_start_s"]
+    k = min(int(round(t_sc / 0.02)), len(ref.t) - 1)
+    assert abs(fin["y"] - 3.5) < 0.3
+    assert abs(fin["y"] - ref.traces["Y"][k]) < 0.25
+    assert abs(fin["x"] - ref.traces["X"][k]) < 3.0
+    sim_lat = float(abs(ref.traces["e2"][: k + 1]).max())
+    assert abs(veh["max_lateral_error_m"] - sim_lat) < 0.2, (veh["max_lateral_error_m"], sim_lat)
+    assert veh["max_speed_error_kmh"] < 8.0
+
+
+JUNK = [
+    b"\xc1\xc1\xc1",
+    os.urandom(64),
+    wire.encode(wire.VehicleState(seq=1, t_send_ns=1, t=0, x=0, y=0, yaw=0, v=0, yaw_rate=0))[:-4],
+    msgspec.msgpack.encode({"type": "fwd", "seq": 1, "t_send_ns": 1, "u": [float("nan"), 0.0]}),
+    msgspec.msgpack.encode({"type": "frame", "frame": 1, "t_capture_ns": 1, "t_send_ns": 1, "width": -5, "height": 1, "jpeg": b""}),
+    msgspec.msgpack.encode([1, 2, 3]),
+]
+
+
+def test_malformed_payloads_on_every_subscribed_key_are_counted_and_survived(tmp_path, child_env):
+    k = keys.Keys("car1")
+    vehicle_keys = [k.sub(keys.FWD), k.sub(keys.OP_EVENT)]
+    operator_keys = [k.sub(keys.BACK), k.sub(keys.STATE), k.sub(keys.CAMERA), k.sub(keys.VEH_EVENT)]
+    wrong_schema = {  # a valid message, of the wrong type for the key
+        k.sub(keys.FWD): wire.BackwardWave(seq=9, t_send_ns=1, w=(0.0, 0.0)),
+        k.sub(keys.OP_EVENT): wire.ForwardWave(seq=9, t_send_ns=1, u=(0.0, 0.0)),
+        k.sub(keys.BACK): wire.ForwardWave(seq=9, t_send_ns=1, u=(0.0, 0.0)),
+        k.sub(keys.STATE): wire.ModeEvent(seq=9, t_send_ns=1, origin="x", mode=wire.Mode.ARMED),
+        k.sub(keys.CAMERA): wire.BackwardWave(seq=9, t_send_ns=1, w=(0.0, 0.0)),
+        k.sub(keys.VEH_EVENT): wire.OperatorInput(seq=9, t_send_ns=1, F_l=0.0, ddelta_l=0.0),
+    }
+
+    def attack(eps):
+        with bus_mod.ZenohBus(config.NetworkConfig(connect=eps)) as b:
+            time.sleep(2.0)  # both ends up and driving
+            for _ in range(3):
+                for key in vehicle_keys + operator_keys:
+                    for payload in JUNK:
+                        b.publish(key, payload, keys.VEH_EVENT)  # reliable, so every sample arrives
+                    b.publish(key, wire.encode(wrong_schema[key]), keys.VEH_EVENT)
+                time.sleep(0.2)
+            time.sleep(0.5)
+
+    veh, op = _drive(tmp_path, child_env, 5.0, extra_vehicle=("--no-camera",), during=attack)
+    for key in vehicle_keys:
+        reasons = veh["rejected"].get(key, {})
+        assert sum(reasons.values()) == 3 * (len(JUNK) + 1), (key, reasons)
+        assert reasons.get("wrong_type") == 3 and reasons.get("malformed", 0) >= 6
+    for key in operator_keys:
+        reasons = op["rejected"].get(key, {})
+        assert sum(reasons.values()) == 3 * (len(JUNK) + 1), (key, reasons)
+    # Both kept running and the car kept driving on the valid stream.
+    assert veh["nonfinite_commands"] == 0
+    # boot, armed, then the operator's stop at its exit: the junk changed no mode
+    assert [t["mode"] for t in veh["transitions"]][:3] == ["DISARMED", "ARMED", "STOPPED"]
+    assert "operator" in veh["transitions"][2]["reason"]
+    assert abs(veh["final"]["y"] - 3.5) < 0.5 or veh["scenario_s"] < 6
+
+
+def test_headless_demo_prints_its_json(child_env):
+    p = subprocess.run([*WAVEDRIVE, "demo", "--headless", "--duration", "4", "--json", "--quiet"],
+                       env=child_env, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr[-3000:]
+    d = json.loads(p.stdout.strip().splitlines()[-1])
+    for key in ("duration_s", "control_msgs_sent", "control_msgs_received", "frames_sent", "frames_received",
+                "delay_fwd_ms_p50", "delay_back_ms_p50", "max_lateral_error_m", "max_speed_error_kmh"):
+        assert d[key] is not None, key
+    assert 3.9 <= d["duration_s"] < 6
+    assert d["control_msgs_sent"] > 150 and d["control_msgs_received"] > 150
+    assert d["frames_sent"] > 60 and d["frames_received"] > 50
+    assert 0 < d["delay_fwd_ms_p50"] < 5 and 0 < d["delay_back_ms_p50"] < 5
+    assert d["driver"] == "scripted" and d["exit_codes"] == {"vehicle": 0, "operator": 0}
+
+
+def test_echo_through_a_router_in_client_mode(child_env):
+    rep = f"tcp/127.0.0.1:{free_port()}"
+    router = _start(["router", "--listen", rep], child_env)
+    veh = _start(["vehicle", "--mode", "client", "--connect", rep, "--no-camera", "--vehicle-id", "car9"], child_env)
+    try:
+        p = subprocess.run([*WAVEDRIVE, "echo", "wavedrive/car9/veh/state", "--mode", "client", "--connect", rep,
+                            "--count", "3", "--json", "--timeout", "20"], env=child_env, capture_output=True, text=True, timeout=40)
+        assert p.returncode == 0, p.stderr
+        lines = [json.loads(l) for l in p.stdout.splitlines()]
+        assert len(lines) == 3
+        for line in lines:
+            assert line["key"] == "wavedrive/car9/veh/state"
+            m = line["msg"]
+            assert {"t", "x", "y", "yaw", "v", "mode"} <= set(m) and m["type"] == "state" and m["mode"] == "DISARMED"
+        assert lines[2]["msg"]["t"] > lines[0]["msg"]["t"]
+    finally:
+        for proc in (veh, router):
+            proc.send_signal(signal.SIGTERM)
+        for proc in (veh, router):
+            _finish(proc)
+
+
+def test_vehicle_notifies_systemd_and_stops_on_sigterm(tmp_path, child_env):
+    sock_path = str(tmp_path / "notify")
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    srv.bind(sock_path)
+    srv.settimeout(15)
+    env = dict(child_env, NOTIFY_SOCKET=sock_path)
+    veh = _start(["vehicle", "--listen", f"tcp/127.0.0.1:{free_port()}", "--no-camera"], env)
+    try:
+        seen = []
+        while "WATCHDOG=1" not in seen or not any(s.startswith("READY=1") for s in seen):
+            seen.append(srv.recv(256).decode())
+        t0 = time.monotonic()
+        veh.send_signal(signal.SIGTERM)
+        while not seen[-1].startswith("STOPPING=1"):
+            seen.append(srv.recv(256).decode())
+        _finish(veh, timeout=10)
+        assert time.monotonic() - t0 < 5
+    finally:
+        if veh.poll() is None:
+            veh.kill()
+        srv.close()
+
+
+@pytest.mark.parametrize("command", ["vehicle", "operator", "router", "echo"])
+def test_bad_config_names_the_file_and_key(tmp_path, child_env, command):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[network]\nmode = 'mesh'\n")
+    args = [command, "--config", str(bad)] + (["wavedrive/**"] if command == "echo" else [])
+    p = subprocess.run([*WAVEDRIVE, *args], env=child_env, capture_output=True, text=True, timeout=30)
+    assert p.returncode == 2
+    assert str(bad) in p.stderr and "network.mode" in p.stderr
