@@ -56,6 +56,12 @@ Axis = Annotated[float, Meta(ge=-1.5, le=1.5)]
 #: Free text with a length limit.
 Text = Annotated[str, Meta(max_length=256)]
 Pair = tuple[Wave, Wave]
+#: A wave-channel energy sum [J-equivalent] (power conjugates summed over both channels).
+Energy = Annotated[float, Meta(ge=-1e12, le=1e12)]
+#: A wave-channel power [W-equivalent].
+Power = Annotated[float, Meta(ge=-1e9, le=1e9)]
+#: A one-way delay estimate in milliseconds (-1: none yet).
+DelayMs = Annotated[float, Meta(ge=-1.0, le=1e9)]
 
 
 class Mode(str, enum.Enum):
@@ -140,6 +146,13 @@ class VehicleState(_Msg, tag="state"):
     ``e_yaw`` [rad]. ``controller_us``: the tracking controller's step time.
     ``mode``: the current `Mode`. ``link_age_ms``: age of the newest forward wave
     on the vehicle clock when this period started (-1: none yet).
+
+    Appended for the dashboard (issue 7): ``yaw_ref`` [rad] the desired yaw
+    psi_d; ``F_f`` [N] and ``ddelta_f`` [rad/s] the follower's decoded x_f
+    (equ:wvdecode); ``E_out`` [J-equiv.] the energy that has left the wave
+    channels at the follower, summed over both channels (sum of x_f y_f dt);
+    ``P_out`` [W-equiv.] this period's x_f . y_f; ``delay_fwd_ms`` the newest
+    forward (operator -> vehicle) one-way delay estimate from clock sync.
     """
 
     seq: Seq
@@ -164,6 +177,12 @@ class VehicleState(_Msg, tag="state"):
     controller_us: Micros = 0.0
     mode: Mode = Mode.DISARMED
     link_age_ms: Annotated[float, Meta(ge=-1.0, le=1e9)] = -1.0
+    yaw_ref: Radians = 0.0
+    F_f: Newtons = 0.0
+    ddelta_f: Speed = 0.0
+    E_out: Energy = 0.0
+    P_out: Power = 0.0
+    delay_fwd_ms: DelayMs = -1.0
 
 
 class ModeEvent(_Msg, tag="event"):
@@ -188,6 +207,12 @@ class OperatorInput(_Msg, tag="input"):
     pedals in [0, 1], 1 = fully pressed). ``v_l`` [m/s], ``r_l`` [rad/s]: the
     leader's decoded y_l (speed, yaw rate) shown on the HUD. ``ready``: both
     pedals seen at rest.
+
+    Appended for the dashboard (issue 7): ``E_in`` [J-equiv.] the energy that
+    has entered the wave channels at the leader, both channels summed (sum of
+    x_l y_l dt); ``P_in`` [W-equiv.] the latest x_l . y_l; ``delay_fwd_ms`` and
+    ``delay_back_ms`` the operator's newest one-way delay estimates (clock
+    sync, -1: none yet).
     """
 
     seq: Seq
@@ -201,6 +226,10 @@ class OperatorInput(_Msg, tag="input"):
     r_l: Speed = 0.0
     device: Text = ""
     ready: bool = False
+    E_in: Energy = 0.0
+    P_in: Power = 0.0
+    delay_fwd_ms: DelayMs = -1.0
+    delay_back_ms: DelayMs = -1.0
 
 
 Message = Union[ForwardWave, BackwardWave, CameraFrame, VehicleState, ModeEvent, OperatorInput]

@@ -158,6 +158,9 @@ class OperatorNode:
                 steer=_c(reading.steer, 1.5), throttle=_c(reading.throttle, 1.5), brake=_c(reading.brake, 1.5),
                 v_l=_c(self.y_l[0], 1e3), r_l=_c(self.y_l[1], 1e3),
                 device=getattr(self.device, "name", "")[:256], ready=bool(reading.ready and reading.connected),
+                E_in=_c(sum(getattr(ch, "E_in", 0.0) for ch in (getattr(self.core, "ch1", None), getattr(self.core, "ch2", None)) if ch is not None), 1e12),
+                P_in=_c(x_l[0] * self.y_l[0] + x_l[1] * self.y_l[1], 1e9),
+                delay_fwd_ms=_last_ms(self.delay_fwd), delay_back_ms=_last_ms(self.delay_back),
             )
             self.bus.publish(self.keys.pub(keys.INPUT), wire.encode(inp), keys.INPUT)
         self.ticks += 1
@@ -248,6 +251,12 @@ class OperatorNode:
                 s.close()
             except Exception:
                 pass
+
+
+def _last_ms(samples: Samples) -> float:
+    """The newest delay estimate [ms] for telemetry (-1: none yet)."""
+    v = samples.values[-1] if samples.values else -1.0
+    return max(-1.0, _c(v, 1e9))
 
 
 def _c(x: float, lim: float) -> float:

@@ -107,6 +107,7 @@ class VehicleNode:
         self._state_every = max(1, round(cfg.vehicle.rate_hz / cfg.vehicle.state_rate_hz))
         self._core_reset = False
         self.last_state: wire.VehicleState | None = None
+        self.last_delay_fwd_ms = -1.0  # newest forward one-way delay estimate (telemetry)
 
     # --- inputs ---------------------------------------------------------------
 
@@ -123,6 +124,7 @@ class VehicleNode:
             if ex is not None:
                 # Vehicle is "local" here: the operator->vehicle leg is this exchange's backward leg.
                 self.delay_fwd_ms.add(ex.backward_ns / 1e6)
+                self.last_delay_fwd_ms = ex.backward_ns / 1e6
         self.delay_fwd_raw_ms.add((t_recv_ns - msg.t_send_ns) / 1e6)
         return True
 
@@ -218,6 +220,7 @@ class VehicleNode:
                 e_lat=_clean(e_lat), e_v=_clean(e_v), e_yaw=_clean(e_yaw),
                 controller_us=min(ctrl_us, 1e9), mode=self.mode.mode,
                 link_age_ms=-1.0 if age is None else min(age / 1e6, 1e9),
+                **_wave_telemetry(self.core, step, meas, ref, self.last_delay_fwd_ms),
             )
             try:
                 payload = wire.encode(st)
@@ -285,6 +288,24 @@ class VehicleNode:
                 s.close()
             except Exception:
                 pass
+
+
+def _bounded(x: float, lim: float) -> float:
+    """A finite value clamped into a wire bound (so the message always decodes)."""
+    return float(min(max(x, -lim), lim)) if math.isfinite(x) else 0.0
+
+
+def _wave_telemetry(core, step, meas, ref, delay_fwd_ms: float) -> dict:
+    """The dashboard's extra state fields: desired yaw, decoded x_f, the follower's
+    energy out and power x_f . y_f (equ:wvdecode), the forward delay estimate."""
+    x_f = getattr(step, "x_f", (0.0, 0.0))
+    e_out = sum(getattr(ch, "E_out", 0.0) for ch in (getattr(core, "ch1", None), getattr(core, "ch2", None)) if ch is not None)
+    p_out = x_f[0] * meas.vx + x_f[1] * meas.r
+    return dict(
+        yaw_ref=_bounded(getattr(ref, "psi_d", 0.0), 1e4), F_f=_bounded(x_f[0], 1e6), ddelta_f=_bounded(x_f[1], 1e3),
+        E_out=_bounded(e_out, 1e12), P_out=_bounded(p_out, 1e9),
+        delay_fwd_ms=max(-1.0, _bounded(delay_fwd_ms, 1e9)),
+    )
 
 
 def _clean(x: float) -> float:
