@@ -12,7 +12,9 @@ are errors that name the file and the key)::
     [operator]     # input device, scripted driver, window
     [operator.mapping]  # wheel/pedal axes (written by `wavedrive operator --calibrate`)
 
-Sections for other parts (netem, dashboard, safety, vesc) are added here, one
+    [dashboard]    # telemetry to rerun: viewer, web viewer, .rrd, raw log
+
+Sections for other parts (netem, safety, vesc) are added here, one
 Struct each, with defaults so an old file stays valid.
 
 Every process takes the same flags: ``--config FILE --vehicle-id ID --listen EP
@@ -192,6 +194,41 @@ class OperatorConfig(_Section):
     mapping: InputMapping = InputMapping()
 
 
+KeyExpr = Annotated[str, Meta(pattern=r"^[A-Za-z0-9_.\-*$]+(/[A-Za-z0-9_.\-*$]+)*$", max_length=256)]
+
+
+class DashboardConfig(_Section):
+    """The dashboard process (`wavedrive dashboard`, issue 7): telemetry to rerun.
+
+    Sinks (any combination): ``connect`` a running viewer's gRPC URL (e.g.
+    ``rerun+http://127.0.0.1:9876/proxy``); ``spawn`` a local native viewer;
+    ``web`` serve a web viewer from this machine on ``web_bind`` (loopback by
+    default), HTTP port ``web_port``, gRPC port ``grpc_port``; ``save`` an
+    .rrd file; ``raw`` the raw message log (`wavedrive.common.rawlog`).
+    ``extra_keys``: key expressions subscribed besides the vehicle's own tree
+    (netem statistics; any MessagePack map is logged field by field).
+    ``flush_hz``: how often buffered rows are sent (`rr.send_columns`).
+    ``camera_fps``: most camera frames per second passed on to rerun (the raw
+    log keeps every frame). ``path_points``: points kept in the top-down
+    path strips. ``histogram_max_ms``/``histogram_bins``: the delay histogram.
+    """
+
+    connect: str = ""
+    spawn: bool = False
+    web: bool = False
+    web_bind: str = "127.0.0.1"
+    web_port: Annotated[int, Meta(ge=0, le=65535)] = 9090
+    grpc_port: Annotated[int, Meta(ge=0, le=65535)] = 9876
+    save: str = ""
+    raw: str = ""
+    extra_keys: list[KeyExpr] = msgspec.field(default_factory=lambda: ["wavedrive-netem/stats/**"])
+    flush_hz: Annotated[float, Meta(gt=0, le=100)] = 10.0
+    camera_fps: Annotated[float, Meta(gt=0, le=240)] = 15.0
+    path_points: Annotated[int, Meta(ge=10, le=1_000_000)] = 5000
+    histogram_max_ms: Annotated[float, Meta(gt=0, le=1e5)] = 400.0
+    histogram_bins: Annotated[int, Meta(ge=2, le=1000)] = 80
+
+
 VehicleId = Annotated[str, Meta(pattern=r"^[A-Za-z0-9_.\-]+$", max_length=64)]
 
 
@@ -204,6 +241,7 @@ class Config(_Section):
     controller: ControllerConfig = ControllerConfig()
     camera: CameraConfig = CameraConfig()
     operator: OperatorConfig = OperatorConfig()
+    dashboard: DashboardConfig = DashboardConfig()
 
     def keys(self) -> keys_mod.Keys:
         """The publish/subscribe keys this configuration selects."""

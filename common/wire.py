@@ -152,7 +152,9 @@ class VehicleState(_Msg, tag="state"):
     (equ:wvdecode); ``E_out`` [J-equiv.] the energy that has left the wave
     channels at the follower, summed over both channels (sum of x_f y_f dt);
     ``P_out`` [W-equiv.] this period's x_f . y_f; ``delay_fwd_ms`` the newest
-    forward (operator -> vehicle) one-way delay estimate from clock sync.
+    forward (operator -> vehicle) one-way delay estimate from clock sync;
+    ``t_scenario`` [s] time since the first arming, the deterministic
+    simulator's t (-1: not armed yet).
     """
 
     seq: Seq
@@ -183,6 +185,7 @@ class VehicleState(_Msg, tag="state"):
     E_out: Energy = 0.0
     P_out: Power = 0.0
     delay_fwd_ms: DelayMs = -1.0
+    t_scenario: Seconds = -1.0
 
 
 class ModeEvent(_Msg, tag="event"):

@@ -47,6 +47,13 @@ from wavedrive.vehicle.core import VehicleCore
 
 DT = 0.02
 
+#: Traces recorded besides the metric ones, for the dashboard's entity paths:
+#: desired yaw psi_d [rad], the forward/backward delay drawn for this period's
+#: sample T1/T2 [s], the held command F_c [N]/delta_c [rad], the wave channels'
+#: energy in at the leader and out at the follower [J-equiv.] and the powers
+#: x_l.y_l and x_f.y_f [W-equiv.] (equ:wv, equ:wvdecode).
+EXTRA_TRACES = ("psid", "T1", "T2", "F_c", "delta_c", "E_in", "E_out", "P_in", "P_out")
+
 
 class DelayLine:
     """A channel with per-sample delays and latest-value delivery.
@@ -144,6 +151,8 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
     cols = ("v", "vd", "X", "Y", "psi", "Xd", "Yd", "F", "delta", "e1", "e2", "e3", "tE_us",
             "v_l", "energy", "F_l", "dd_l")
     tr = {c: np.empty(n) for c in cols} if record else {}
+    if record:  # dashboard traces (wavedrive.common.rrlog): desired yaw, delays, commands, wave power
+        tr.update({c: np.zeros(n) for c in EXTRA_TRACES})
     tE = np.empty(n)
     y_l = y0
     cmd = Command()
@@ -199,6 +208,15 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
             tr["v_l"][k] = y_l[0]
             tr["energy"][k] = stored
             tr["F_l"][k], tr["dd_l"][k] = x_l
+            tr["psid"][k] = ref.psi
+            tr["T1"][k] = fwd.delays[-1]
+            tr["T2"][k] = back.delays[-1]
+            tr["F_c"][k], tr["delta_c"][k] = cmd.F, cmd.delta
+            tr["E_in"][k] = op.ch1.E_in + op.ch2.E_in
+            tr["E_out"][k] = veh.ch1.E_out + veh.ch2.E_out
+            tr["P_in"][k] = x_l[0] * y_l[0] + x_l[1] * y_l[1]
+            if not direct:
+                tr["P_out"][k] = out.x_f[0] * meas.vx + out.x_f[1] * meas.r
     t_arr = np.arange(n) * dt
     res = SimResult(scenario, "direct" if direct else controller, seed, t_arr, tr)
     res.metrics = scenario_metrics(res) if record else {}

@@ -24,6 +24,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S", help="simulated seconds (default: the scenario's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print one JSON object with the metrics")
+    p.add_argument("--rrd", metavar="FILE", help="also write the run to this rerun .rrd file (the dashboard's entity paths)")
 
 
 def _clean(v):
@@ -61,6 +62,14 @@ def run(args: argparse.Namespace) -> int:
     m["scenario"] = args.scenario
     m["delay"] = fwd.spec()
     m["delay_back"] = back.spec()
+    if args.rrd:
+        from wavedrive.common import rrlog
+
+        try:
+            rrlog.record_sim(res, args.rrd, info=m)
+        except OSError as e:
+            print(f"wavedrive sim: --rrd {args.rrd}: {e}", file=sys.stderr)
+            return 2
     if args.json:
         print(json.dumps(m))
         return 0

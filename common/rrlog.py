@@ -1,0 +1,520 @@
+"""The rerun side of the dashboard: one entity-path layout, one blueprint, two writers.
+
+Both worlds write the same entity paths, so a simulated run and a live run can
+be opened side by side in one viewer:
+
+- `TelemetryLogger` turns decoded wire messages (live, from Zenoh) into rerun
+  rows, buffering scalars and sending them in batches with `rr.send_columns`;
+- `log_sim_result` writes a deterministic simulator run (`wavedrive sim --rrd`)
+  in columns, all at once.
+
+Entity paths (`PATHS` lists the scalar ones)::
+
+    camera/image              EncodedImage (the vehicle's JPEG frames)
+    topdown/lanes             LineStrips2D, static: lane borders
+    topdown/target            LineStrips2D, static: the scenario's target path
+    topdown/cones             Boxes2D, static: cones (if the scenario has any)
+    topdown/car               LineStrips2D: the car's outline at its pose
+    topdown/path              LineStrips2D: where the car has been
+    topdown/desired           LineStrips2D: the desired trajectory (X_d, Y_d)
+    topdown/desired_point     Points2D: the current desired point
+    plots/speed/v, v_d        Scalars [m/s]: speed and desired speed
+    plots/error/lateral       Scalars [m]: cross-track error to the desired trajectory
+    plots/error/yaw           Scalars [rad]: yaw error psi - psi_d
+    plots/force/F_c           Scalars [N]: the controller's drive force
+    plots/steer/delta_c       Scalars [rad]: the controller's steering angle
+    plots/delay/forward, backward   Scalars [ms]: one-way delays T1, T2
+    plots/wave/stored         Scalars [J-equiv.]: energy in flight E_in - E_out
+    plots/wave/power_in, power_out  Scalars [W-equiv.]: x_l.y_l and x_f.y_f
+    plots/operator/F_l, ddelta_l    Scalars: the leader's command x_l
+    delay_histogram/forward, backward   BarChart: counts per delay bin
+    events/mode               TextLog: mode changes and status events
+    netem/<key>/<field>       Scalars: every numeric field of netem statistics
+    info/run                  TextDocument, static: scenario and parameters
+
+Timelines: ``vehicle_time`` (the vehicle's clock, seconds since its process
+started; the simulator's t), ``receive_time`` (the dashboard's clock at
+arrival, seconds since it started; the simulator's t), and
+``scenario_time`` (seconds since the first arming, the simulator's t), so
+runs from both worlds line up on one axis.
+
+Analytics: the rerun viewer binary collects usage analytics unless it is
+disabled by its configuration (``rerun analytics disable``) or the ``CI``
+environment variable is set (re_analytics 0.41, native/pipeline.rs: "Analytics
+disabled on CI", overridden only by ``FORCE_RERUN_ANALYTICS``). `viewer_env`
+sets ``CI=1`` for every viewer process this project starts.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any, Iterable
+
+import numpy as np
+
+APP_ID = "wavedrive"
+VEHICLE_TIME = "vehicle_time"
+RECEIVE_TIME = "receive_time"
+SCENARIO_TIME = "scenario_time"
+TIMELINES = (VEHICLE_TIME, RECEIVE_TIME, SCENARIO_TIME)
+
+CAMERA = "camera/image"
+LANES = "topdown/lanes"
+TARGET = "topdown/target"
+CONES = "topdown/cones"
+CAR = "topdown/car"
+PATH = "topdown/path"
+DESIRED = "topdown/desired"
+DESIRED_POINT = "topdown/desired_point"
+V = "plots/speed/v"
+V_D = "plots/speed/v_d"
+E_LAT = "plots/error/lateral"
+E_YAW = "plots/error/yaw"
+F_C = "plots/force/F_c"
+DELTA_C = "plots/steer/delta_c"
+DELAY_FWD = "plots/delay/forward"
+DELAY_BACK = "plots/delay/backward"
+E_STORED = "plots/wave/stored"
+P_IN = "plots/wave/power_in"
+P_OUT = "plots/wave/power_out"
+F_L = "plots/operator/F_l"
+DD_L = "plots/operator/ddelta_l"
+HIST_FWD = "delay_histogram/forward"
+HIST_BACK = "delay_histogram/backward"
+EVENTS = "events/mode"
+NETEM = "netem"
+INFO = "info/run"
+
+#: Every scalar series both writers produce.
+PATHS = (V, V_D, E_LAT, E_YAW, F_C, DELTA_C, DELAY_FWD, DELAY_BACK, E_STORED, P_IN, P_OUT, F_L, DD_L)
+
+#: Series colours (RGB) and names, set once as static SeriesLines.
+_STYLE = {
+    V: ((31, 119, 180), "v"), V_D: ((255, 127, 14), "v_d"),
+    E_LAT: ((44, 160, 44), "lateral"), E_YAW: ((214, 39, 40), "yaw"),
+    F_C: ((148, 103, 189), "F_c"), DELTA_C: ((140, 86, 75), "δ_c"),
+    DELAY_FWD: ((31, 119, 180), "forward T1"), DELAY_BACK: ((255, 127, 14), "backward T2"),
+    E_STORED: ((44, 160, 44), "stored"), P_IN: ((31, 119, 180), "power in"), P_OUT: ((214, 39, 40), "power out"),
+    F_L: ((148, 103, 189), "F_l"), DD_L: ((140, 86, 75), "δ̇_l"),
+}
+
+
+def viewer_env(env: dict | None = None) -> dict:
+    """The environment for a rerun viewer process we start: analytics off
+    (``CI`` set, see the module docstring), everything else inherited."""
+    out = dict(os.environ if env is None else env)
+    out.setdefault("CI", "1")
+    out.pop("FORCE_RERUN_ANALYTICS", None)
+    return out
+
+
+def blueprint():
+    """The dashboard layout, declared once: camera and top-down view on the
+    left, the time series in the middle, histogram and events on the right."""
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial2DView(origin="camera", name="camera"),
+                rrb.Spatial2DView(origin="topdown", name="top-down (X east, Y north) [m]"),
+                row_shares=[1, 1],
+            ),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="plots/speed", name="speed v vs v_d [m/s]"),
+                rrb.TimeSeriesView(origin="plots/error", name="lateral [m] and yaw [rad] error"),
+                rrb.TimeSeriesView(origin="plots/force", name="F_c [N]"),
+                rrb.TimeSeriesView(origin="plots/steer", name="δ_c [rad]"),
+                rrb.TimeSeriesView(origin="plots/delay", name="one-way delay [ms]"),
+                rrb.TimeSeriesView(origin="plots/wave", name="wave energy [J] and power [W]"),
+            ),
+            rrb.Vertical(
+                rrb.BarChartView(origin="delay_histogram", name="delay histogram (count per bin)"),
+                rrb.TextLogView(origin="events", name="mode events"),
+                rrb.TimeSeriesView(origin="netem", name="netem"),
+                rrb.TimeSeriesView(origin="plots/operator", name="operator x_l"),
+                row_shares=[2, 2, 1, 1],
+            ),
+            column_shares=[2, 3, 2],
+        ),
+        rrb.TimePanel(timeline=VEHICLE_TIME),
+        collapse_panels=False,
+    )
+
+
+def car_outline(x: float, y: float, yaw: float, length: float = 4.5, width: float = 1.8) -> list[list[float]]:
+    """A closed rectangle [m] around the CG at (x, y), heading ``yaw`` [rad]."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    hl, hw = length / 2, width / 2
+    pts = [(hl, hw), (hl, -hw), (-hl, -hw), (-hl, hw), (hl, hw), (hl + 0.6 * hl, 0.0), (hl, -hw)]
+    return [[x + c * px - s * py, y + s * px + c * py] for px, py in pts]
+
+
+def log_static(rec, scenario=None, *, x_range: tuple[float, float] = (-20.0, 1200.0), info: dict | None = None,
+               car_size: tuple[float, float] = (4.5, 1.8)) -> None:
+    """Track geometry, series styles and run information, logged once as static."""
+    import rerun as rr
+
+    for path, (color, name) in _STYLE.items():
+        rec.log(path, rr.SeriesLines(colors=[color], names=[name], widths=[1.5]), static=True)
+    if scenario is not None:
+        lines = scenario.lane_lines(*x_range)
+        rec.log(LANES, rr.LineStrips2D(lines, colors=[(200, 200, 200)], radii=[0.08]), static=True)
+        xs = np.linspace(x_range[0], x_range[1], 600)
+        target = [[float(x), float(scenario.target_y(float(x)))] for x in xs]
+        rec.log(TARGET, rr.LineStrips2D([target], colors=[(120, 120, 255)], radii=[0.04]), static=True)
+        cones = scenario.cones()
+        if cones:
+            rec.log(CONES, rr.Boxes2D(centers=cones, half_sizes=[[0.2, 0.2]] * len(cones), colors=[(255, 140, 0)]), static=True)
+    if info:
+        import json
+
+        rec.log(INFO, rr.TextDocument("```json\n" + json.dumps(info, indent=2, default=str) + "\n```", media_type="text/markdown"), static=True)
+
+
+def _time_columns(rr, times: dict[str, np.ndarray]) -> list:
+    return [rr.TimeColumn(name, duration=np.asarray(v, dtype=np.float64)) for name, v in times.items()]
+
+
+class _Series:
+    """Buffered rows of one scalar series: (vehicle_time or nan, receive_time, scenario_time or nan, value)."""
+
+    __slots__ = ("rows",)
+
+    def __init__(self) -> None:
+        self.rows: list[tuple[float, float, float, float]] = []
+
+
+class TelemetryLogger:
+    """Live telemetry -> rerun rows. Feed it `on_message(key, msg, t_recv_ns)`
+    with decoded wire messages (or `on_other` with any decoded MessagePack
+    map), call `flush()` a few times per second.
+
+    ``rec``: a ``rerun.RecordingStream``. ``t0_ns``: the dashboard's clock
+    origin for ``receive_time``. ``camera_fps``: most frames per second passed
+    on. ``path_points``: points kept per top-down strip. Histogram: bins of
+    ``histogram_max_ms / histogram_bins`` ms (the last bin counts everything
+    beyond). Pure bookkeeping plus rerun calls; it reads no clock itself.
+    """
+
+    def __init__(self, rec, t0_ns: int, *, camera_fps: float = 15.0, path_points: int = 5000,
+                 histogram_max_ms: float = 400.0, histogram_bins: int = 80, car_size: tuple[float, float] = (4.5, 1.8)) -> None:
+        import rerun as rr
+
+        self.rr = rr
+        self.rec = rec
+        self.t0_ns = t0_ns
+        self.series: dict[str, _Series] = {}
+        self.camera_period_ns = int(1e9 / camera_fps)
+        self._last_frame_ns: int | None = None
+        self.path_points = path_points
+        self.car_size = car_size
+        self.path: list[list[float]] = []
+        self.desired: list[list[float]] = []
+        self._path_dirty = False
+        self.edges = np.linspace(0.0, histogram_max_ms, histogram_bins + 1)
+        self.hist_fwd = np.zeros(histogram_bins, dtype=np.int64)
+        self.hist_back = np.zeros(histogram_bins, dtype=np.int64)
+        self._hist_dirty = False
+        self._last_fwd_delay_seq = None
+        self.state_anchor: tuple[float, float, int] | None = None  # (vehicle t, scenario t, t_recv_ns) of the newest state
+        self.E_in = 0.0
+        self.E_out = 0.0
+        self.have_E_in = self.have_E_out = False
+        self.counts: dict[str, int] = {}
+        self.frames_logged = 0
+        self.frames_skipped = 0
+        self.rows_sent = 0
+        self.last_mode: str | None = None
+
+    # --- time ---------------------------------------------------------------------
+
+    def _times(self, t_recv_ns: int, vt: float | None = None, st: float | None = None) -> tuple[float, float, float]:
+        rt = (t_recv_ns - self.t0_ns) / 1e9
+        if vt is None and self.state_anchor is not None:
+            # Not from the vehicle: place it on the vehicle's clock by its arrival
+            # relative to the newest state's arrival.
+            avt, ast, arecv = self.state_anchor
+            dt = (t_recv_ns - arecv) / 1e9
+            vt = avt + dt
+            st = ast + dt if ast >= 0 else None
+        return (math.nan if vt is None else vt, rt, math.nan if st is None or st < 0 else st)
+
+    def _set_time(self, times: tuple[float, float, float]) -> None:
+        vt, rt, st = times
+        rec = self.rec
+        rec.reset_time()
+        rec.set_time(RECEIVE_TIME, duration=rt)
+        if not math.isnan(vt):
+            rec.set_time(VEHICLE_TIME, duration=vt)
+        if not math.isnan(st):
+            rec.set_time(SCENARIO_TIME, duration=st)
+
+    def _row(self, path: str, times: tuple[float, float, float], value: float) -> None:
+        if not math.isfinite(value):
+            return
+        s = self.series.get(path)
+        if s is None:
+            s = self.series[path] = _Series()
+        s.rows.append((times[0], times[1], times[2], float(value)))
+
+    # --- messages -----------------------------------------------------------------
+
+    def on_message(self, key: str, msg, t_recv_ns: int) -> None:
+        """One decoded wire message (`wavedrive.common.wire`)."""
+        name = type(msg).__name__
+        self.counts[name] = self.counts.get(name, 0) + 1
+        handler = getattr(self, "_on_" + name, None)
+        if handler is not None:
+            handler(key, msg, t_recv_ns)
+
+    def _on_VehicleState(self, key: str, s, t_recv_ns: int) -> None:
+        st = s.t_scenario if s.t_scenario >= 0 else None
+        self.state_anchor = (s.t, -1.0 if st is None else st, t_recv_ns)
+        times = self._times(t_recv_ns, s.t, st)
+        self._row(V, times, s.v)
+        self._row(V_D, times, s.v_ref)
+        self._row(E_LAT, times, s.e_lat)
+        self._row(E_YAW, times, s.e_yaw)
+        self._row(F_C, times, s.F_cmd)
+        self._row(DELTA_C, times, s.delta_cmd)
+        self._row(P_OUT, times, s.P_out)
+        if s.delay_fwd_ms >= 0:
+            self._row(DELAY_FWD, times, s.delay_fwd_ms)
+            self._hist(self.hist_fwd, s.delay_fwd_ms)
+        self.E_out, self.have_E_out = s.E_out, True
+        if self.have_E_in:
+            self._row(E_STORED, times, self.E_in - self.E_out)
+        self._pose(times, s)
+
+    def _on_OperatorInput(self, key: str, m, t_recv_ns: int) -> None:
+        times = self._times(t_recv_ns)
+        self._row(F_L, times, m.F_l)
+        self._row(DD_L, times, m.ddelta_l)
+        self._row(P_IN, times, m.P_in)
+        if m.delay_back_ms >= 0:
+            self._row(DELAY_BACK, times, m.delay_back_ms)
+            self._hist(self.hist_back, m.delay_back_ms)
+        self.E_in, self.have_E_in = m.E_in, True
+
+    def _on_ModeEvent(self, key: str, ev, t_recv_ns: int) -> None:
+        rr = self.rr
+        self._set_time(self._times(t_recv_ns))
+        level = {"ARMED": "INFO", "DISARMED": "DEBUG", "STOPPED": "WARN", "FAULT": "ERROR"}.get(ev.mode.value, "INFO")
+        if "link" in ev.reason.lower():
+            level = "WARN"
+        self.rec.log(EVENTS, rr.TextLog(f"{ev.origin}: {ev.mode.value} ({ev.reason})", level=level))
+        self.last_mode = ev.mode.value
+
+    def _on_CameraFrame(self, key: str, f, t_recv_ns: int) -> None:
+        if self._last_frame_ns is not None and t_recv_ns - self._last_frame_ns < self.camera_period_ns:
+            self.frames_skipped += 1
+            return
+        self._last_frame_ns = t_recv_ns
+        self._set_time(self._times(t_recv_ns))
+        self.rec.log(CAMERA, self.rr.EncodedImage(contents=f.jpeg, media_type="image/jpeg"))
+        self.frames_logged += 1
+
+    def on_other(self, key: str, data: Any, t_recv_ns: int) -> None:
+        """Any other MessagePack map (e.g. netem statistics): every finite
+        number, also inside nested maps, becomes a series under ``netem/``."""
+        if not isinstance(data, dict):
+            return
+        times = self._times(t_recv_ns)
+        base = NETEM + "/" + "/".join(_safe(c) for c in key.split("/")[-2:])
+        for name, value in _flatten(data):
+            self._row(f"{base}/{name}", times, value)
+
+    def _hist(self, hist: np.ndarray, ms: float) -> None:
+        i = int(np.searchsorted(self.edges, ms, side="right")) - 1
+        hist[min(max(i, 0), len(hist) - 1)] += 1
+        self._hist_dirty = True
+
+    def _pose(self, times, s) -> None:
+        rr = self.rr
+        self.path.append([s.x, s.y])
+        self.desired.append([s.x_ref, s.y_ref])
+        if len(self.path) > self.path_points:
+            del self.path[: len(self.path) // 10]
+            del self.desired[: len(self.desired) // 10]
+        self._path_dirty = True
+        self._set_time(times)
+        self.rec.log(CAR, rr.LineStrips2D([car_outline(s.x, s.y, s.yaw, *self.car_size)], colors=[(230, 60, 60)], radii=[0.06]))
+        self.rec.log(DESIRED_POINT, rr.Points2D([[s.x_ref, s.y_ref]], colors=[(60, 200, 60)], radii=[0.3]))
+
+    # --- batching -----------------------------------------------------------------
+
+    def flush(self, now_ns: int | None = None) -> int:
+        """Send every buffered row with `send_columns` (one call per series and
+        timeline set); redraw the path strips and the histogram. Returns rows sent."""
+        rr = self.rr
+        n = 0
+        for path, s in self.series.items():
+            if not s.rows:
+                continue
+            a = np.asarray(s.rows, dtype=np.float64)
+            s.rows = []
+            has_v = ~np.isnan(a[:, 0])
+            has_s = ~np.isnan(a[:, 2])
+            for mask, names in ((has_v & has_s, (0, 1, 2)), (has_v & ~has_s, (0, 1)), (~has_v, (1,))):
+                if not mask.any():
+                    continue
+                b = a[mask]
+                times = {TIMELINES[i]: b[:, i] for i in names}
+                self.rec.send_columns(path, indexes=_time_columns(rr, times), columns=rr.Scalars.columns(scalars=b[:, 3]))
+                n += len(b)
+        if (self._path_dirty or self._hist_dirty) and self.state_anchor is not None:
+            times = self._times(self.state_anchor[2] if now_ns is None else now_ns)
+            self._set_time(times)
+            if self._path_dirty:
+                self.rec.log(PATH, rr.LineStrips2D([self.path], colors=[(230, 60, 60)], radii=[0.05]))
+                self.rec.log(DESIRED, rr.LineStrips2D([self.desired], colors=[(60, 200, 60)], radii=[0.04]))
+                self._path_dirty = False
+            if self._hist_dirty:
+                centres = 0.5 * (self.edges[:-1] + self.edges[1:])
+                self.rec.log(HIST_FWD, rr.BarChart(self.hist_fwd.astype(np.float64), abscissa=centres, color=(31, 119, 180)))
+                self.rec.log(HIST_BACK, rr.BarChart(self.hist_back.astype(np.float64), abscissa=centres, color=(255, 127, 14)))
+                self._hist_dirty = False
+        self.rows_sent += n
+        return n
+
+
+def _safe(chunk: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in chunk) or "_"
+
+
+def _flatten(d: dict, prefix: str = "") -> Iterable[tuple[str, float]]:
+    for k, v in d.items():
+        name = prefix + _safe(str(k))
+        if isinstance(v, bool):
+            yield name, float(v)
+        elif isinstance(v, (int, float)):
+            if math.isfinite(v):
+                yield name, float(v)
+        elif isinstance(v, dict):
+            yield from _flatten(v, name + "/")
+
+
+# --- the deterministic simulator ---------------------------------------------------
+
+
+def log_sim_result(rec, res, *, path_points: int = 5000, histogram_max_ms: float = 400.0, histogram_bins: int = 80,
+                   info: dict | None = None) -> None:
+    """Write one simulator run (`wavedrive.vehicle.sim.SimResult`) to ``rec`` in
+    columns, on the same entity paths and timelines as live telemetry.
+
+    Lateral error here is the cross-track error to the desired trajectory
+    (X_d, Y_d, psi_d), as the vehicle process computes it; delays are the
+    draws T1/T2 of each period's samples.
+    """
+    import rerun as rr
+
+    tr, t = res.traces, np.asarray(res.t, dtype=np.float64)
+    n = len(t)
+    log_static(rec, res.scenario, x_range=(-20.0, float(np.max(tr["X"])) + 50.0 if n else 1200.0), info=info)
+    if n == 0:
+        return
+    psid = tr["psid"]
+    c, s = np.cos(psid), np.sin(psid)
+    dx, dy = tr["X"] - tr["Xd"], tr["Y"] - tr["Yd"]
+    e_lat = -s * dx + c * dy
+    e_yaw = (tr["psi"] - psid + np.pi) % (2 * np.pi) - np.pi
+    cols = {
+        V: tr["v"], V_D: tr["vd"], E_LAT: e_lat, E_YAW: e_yaw, F_C: tr["F_c"], DELTA_C: tr["delta_c"],
+        DELAY_FWD: tr["T1"] * 1000.0, DELAY_BACK: tr["T2"] * 1000.0, E_STORED: tr["E_in"] - tr["E_out"],
+        P_IN: tr["P_in"], P_OUT: tr["P_out"], F_L: tr["F_l"], DD_L: tr["dd_l"],
+    }
+    idx = _time_columns(rr, {name: t for name in TIMELINES})
+    for path, values in cols.items():
+        rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)))
+    # The car's pose, decimated to 10 Hz; path strips and histograms at the end.
+    step = max(1, int(round(0.1 / (t[1] - t[0])))) if n > 1 else 1
+    for k in range(0, n, step):
+        rec.reset_time()
+        for name in TIMELINES:
+            rec.set_time(name, duration=float(t[k]))
+        rec.log(CAR, rr.LineStrips2D([car_outline(float(tr["X"][k]), float(tr["Y"][k]), float(tr["psi"][k]))], colors=[(230, 60, 60)], radii=[0.06]))
+        rec.log(DESIRED_POINT, rr.Points2D([[float(tr["Xd"][k]), float(tr["Yd"][k])]], colors=[(60, 200, 60)], radii=[0.3]))
+    sel = np.linspace(0, n - 1, min(n, path_points)).astype(int)
+    rec.log(PATH, rr.LineStrips2D([np.column_stack([tr["X"][sel], tr["Y"][sel]])], colors=[(230, 60, 60)], radii=[0.05]))
+    rec.log(DESIRED, rr.LineStrips2D([np.column_stack([tr["Xd"][sel], tr["Yd"][sel]])], colors=[(60, 200, 60)], radii=[0.04]))
+    edges = np.linspace(0.0, histogram_max_ms, histogram_bins + 1)
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    for path, d, color in ((HIST_FWD, tr["T1"], (31, 119, 180)), (HIST_BACK, tr["T2"], (255, 127, 14))):
+        counts, _ = np.histogram(np.minimum(d * 1000.0, edges[-1] - 1e-9), bins=edges)
+        rec.log(path, rr.BarChart(counts.astype(np.float64), abscissa=centres, color=color))
+    rec.reset_time()
+    rec.set_time(VEHICLE_TIME, duration=0.0)
+    rec.set_time(RECEIVE_TIME, duration=0.0)
+    rec.set_time(SCENARIO_TIME, duration=0.0)
+    rec.log(EVENTS, rr.TextLog(f"simulator: {res.controller}, seed {res.seed}, scenario {res.scenario.kind}", level="INFO"))
+
+
+def open_recording(recording_name: str, *, save: str | None = None, connect: str | None = None,
+                   recording_id: str | None = None):
+    """A RecordingStream with the blueprint, writing to an .rrd file and/or a viewer's gRPC URL."""
+    import rerun as rr
+
+    rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
+    sinks = []
+    if save:
+        sinks.append(rr.FileSink(str(save)))
+    if connect:
+        sinks.append(rr.GrpcSink(connect))
+    if sinks:
+        rec.set_sinks(*sinks, default_blueprint=blueprint())
+    rec.send_recording_name(recording_name)
+    return rec
+
+
+def record_sim(res, path: str, *, info: dict | None = None, connect: str | None = None) -> None:
+    """`wavedrive sim --rrd FILE` (and the netem experiment's ``--rrd``): write
+    one simulator run to an .rrd file (and a viewer, if ``connect``)."""
+    name = f"sim {res.scenario.kind} {res.controller} seed {res.seed}"
+    rec = open_recording(name, save=path, connect=connect)
+    rec.set_log_time_enabled(False)  # the simulator's time is virtual
+    try:
+        log_sim_result(rec, res, info=info)
+    finally:
+        rec.flush(timeout_sec=10.0)
+        rec.disconnect()
+
+
+def read_rrd(path: str) -> dict[str, dict]:
+    """What an .rrd file holds, per entity path (leading ``/`` stripped):
+    ``rows`` (count), ``static`` (any static chunk), ``timelines`` (names),
+    ``components`` (column names), ``scalars`` (all `Scalars` values, in time
+    order of ``vehicle_time`` when present, as a numpy array) and ``texts``
+    (`TextLog` texts). Reads with ``rerun.chunk.RrdReader`` (rerun 0.41)."""
+    from rerun.chunk import RrdReader
+
+    out: dict[str, dict] = {}
+    scal: dict[str, list[tuple[float, float]]] = {}
+    for ch in RrdReader(str(path)).stream():
+        ent = str(ch.entity_path).lstrip("/")
+        d = out.setdefault(ent, {"rows": 0, "static": False, "timelines": set(), "components": set(), "texts": []})
+        d["rows"] += ch.num_rows
+        d["static"] |= bool(ch.is_static)
+        d["timelines"] |= set(ch.timeline_names)
+        rb = ch.to_record_batch()
+        names = rb.schema.names
+        d["components"] |= {n for n in names if not n.startswith("rerun.controls")}
+        if "Scalars:scalars" in names:
+            vals = rb.column("Scalars:scalars").to_pylist()
+            if VEHICLE_TIME in names:
+                ts = rb.column(VEHICLE_TIME).cast("int64").to_pylist()
+            elif RECEIVE_TIME in names:
+                ts = rb.column(RECEIVE_TIME).cast("int64").to_pylist()
+            else:
+                ts = [0] * len(vals)
+            rows = scal.setdefault(ent, [])
+            for t_, v in zip(ts, vals):
+                if v:
+                    rows.append((t_ if t_ is not None else 0, float(v[0])))
+        if "TextLog:text" in names:
+            d["texts"] += [x for x in rb.column("TextLog:text").to_pylist() if x is not None]
+    for ent, rows in scal.items():
+        rows.sort(key=lambda r: r[0])
+        out[ent]["scalars"] = np.array([v for _, v in rows])
+    return out
