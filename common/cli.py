@@ -19,6 +19,8 @@ COMMANDS: dict[str, tuple[object, str]] = {
     "vehicle": ("wavedrive.vehicle.process", "the vehicle process: 50 Hz wave follower + controller + actuator backend, camera"),
     "operator": ("wavedrive.operator.process", "the operator process: input device, wave leader, camera view and HUD"),
     "demo": ("wavedrive.common.demo", "simulated vehicle and operator on this machine, over Zenoh"),
+    "dashboard": ("wavedrive.operator.dashboard", "telemetry to rerun: live viewer, web viewer, .rrd file, raw message log"),
+    "replay": ("wavedrive.common.rawlog", "re-publish a raw message log on Zenoh at the recorded pace"),
     "echo": ("wavedrive.common.echo", "print decoded messages on a key expression (one line each)"),
     "router": ("wavedrive.common.router", "a Zenoh router, for both ends to meet over 4G"),
     "bench": (

@@ -211,6 +211,8 @@ class DashboardConfig(_Section):
     ``camera_fps``: most camera frames per second passed on to rerun (the raw
     log keeps every frame). ``path_points``: points kept in the top-down
     path strips. ``histogram_max_ms``/``histogram_bins``: the delay histogram.
+    ``nice``: scheduling niceness added at start, so that on a shared host the
+    dashboard yields the CPU to the vehicle's and operator's control loops.
     """
 
     connect: str = ""
@@ -227,6 +229,7 @@ class DashboardConfig(_Section):
     path_points: Annotated[int, Meta(ge=10, le=1_000_000)] = 5000
     histogram_max_ms: Annotated[float, Meta(gt=0, le=1e5)] = 400.0
     histogram_bins: Annotated[int, Meta(ge=2, le=1000)] = 80
+    nice: Annotated[int, Meta(ge=0, le=19)] = 10
 
 
 VehicleId = Annotated[str, Meta(pattern=r"^[A-Za-z0-9_.\-]+$", max_length=64)]

@@ -8,6 +8,11 @@ keyboard. Without one (or with ``--headless``): the scripted driver drives the
 lane change. A live status line goes to stderr; at the end a summary (or with
 ``--json`` one JSON object on stdout). Ctrl-C stops both children cleanly.
 
+The dashboard (issue 7) starts too, before the operator: with a display it
+spawns a rerun viewer, headless it saves the session's .rrd (``--rrd FILE``,
+default ``wavedrive-demo-<time>.rrd`` here); ``--raw FILE`` adds the raw
+message log, ``--web`` a web viewer on loopback, ``--no-dashboard`` leaves it out.
+
 Delay injection (issue 5): ``--delay SPEC`` puts ``wavedrive netem`` between
 the two ends, once that command exists: both ends then publish under
 `keys.NETEM_IN` and subscribe under `keys.NETEM_OUT`, and netem bridges the
@@ -51,6 +56,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera-fps", type=float, default=30.0, metavar="FPS")
     p.add_argument("--vehicle-id", default="demo", help="vehicle id (key namespace)")
     p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.add_argument("--rrd", metavar="FILE", help="save the session's rerun recording here (headless default: wavedrive-demo-<time>.rrd)")
+    p.add_argument("--raw", metavar="FILE", help="also write every message to this raw log (`wavedrive replay FILE`)")
+    p.add_argument("--web", action="store_true", help="the dashboard serves a web viewer on 127.0.0.1:9090")
+    p.add_argument("--no-dashboard", action="store_true", help="do not start `wavedrive dashboard`")
 
 
 def have_display() -> bool:
@@ -142,6 +151,17 @@ def run(args: argparse.Namespace) -> int:
         if duration:
             operator += ["--duration", str(duration)]
         procs: dict[str, subprocess.Popen] = {}
+        dash_summary = os.path.join(tmp, "dashboard.json")
+        rrd = args.rrd or (time.strftime("wavedrive-demo-%Y%m%d-%H%M%S.rrd") if headless else None)
+        dashboard = None
+        if not args.no_dashboard:
+            from wavedrive.operator.dashboard import command as dashboard_command
+
+            ready = os.path.join(tmp, "dashboard.ready")
+            dashboard = dashboard_command(
+                endpoint=ep, listen=f"tcp/127.0.0.1:{_free_port()}", config_path=cfg_path, vehicle_id=args.vehicle_id,
+                save=rrd, raw=args.raw, spawn=not headless and not args.web, web=args.web, summary=dash_summary,
+                scenario=args.scenario, speed_kmh=args.speed, ready_file=ready)
         interrupted = False
         old_int = signal.getsignal(signal.SIGINT)
         old_term = signal.getsignal(signal.SIGTERM)
@@ -155,6 +175,14 @@ def run(args: argparse.Namespace) -> int:
         t0 = time.monotonic()
         try:
             procs["vehicle"] = subprocess.Popen(vehicle, env=env, stdin=subprocess.DEVNULL, start_new_session=True)
+            if dashboard is not None:
+                # Up before the operator, so the whole drive is recorded (and a peer
+                # joining mid-drive cannot disturb the link).
+                procs["dashboard"] = subprocess.Popen(dashboard, env=env, stdin=subprocess.DEVNULL, start_new_session=True)
+                t_wait = time.monotonic() + 30
+                while not os.path.exists(ready) and time.monotonic() < t_wait and procs["dashboard"].poll() is None \
+                        and not stop["flag"]:
+                    time.sleep(0.05)
             if args.delay:
                 procs["netem"] = subprocess.Popen(netem_command(args.delay, ep, args.vehicle_id), env=env,
                                                   stdin=subprocess.DEVNULL, start_new_session=True)
@@ -176,8 +204,10 @@ def run(args: argparse.Namespace) -> int:
             interrupted = stop["flag"]
         finally:
             # The operator first (it sends its stop event), then netem, then the vehicle.
-            for name in ("operator", "netem", "vehicle"):
+            for name in ("operator", "netem", "vehicle", "dashboard"):
                 p = procs.get(name)
+                if name == "dashboard" and p is not None:
+                    time.sleep(0.3)  # the vehicle's last events reach the dashboard
                 if p is not None and p.poll() is None:
                     p.send_signal(signal.SIGTERM)
                     try:
@@ -190,7 +220,12 @@ def run(args: argparse.Namespace) -> int:
         elapsed = time.monotonic() - t0
         veh = _read(veh_summary)
         op = _read(op_summary)
+        dash = _read(dash_summary)
     result = summarise(veh, op, elapsed)
+    if dashboard is not None:
+        result["dashboard"] = dash
+        result["rrd"] = os.path.abspath(rrd) if rrd else None
+        result["raw"] = os.path.abspath(args.raw) if args.raw else None
     result["driver"] = driver
     result["headless"] = headless
     result["netem"] = bool(args.delay)
@@ -202,7 +237,7 @@ def run(args: argparse.Namespace) -> int:
         print(file=sys.stderr)
         for k in ("duration_s", "control_msgs_sent", "control_msgs_received", "frames_sent", "frames_received",
                   "delay_fwd_ms_p50", "delay_back_ms_p50", "camera_ms_p50", "max_lateral_error_m",
-                  "max_speed_error_kmh", "vehicle_mode"):
+                  "max_speed_error_kmh", "vehicle_mode", "rrd", "raw"):
             print(f"{k:>24}: {result.get(k)}")
     ok = bool(veh) and bool(op) and all(c == 0 for c in result["exit_codes"].values())
     return 0 if ok else 1

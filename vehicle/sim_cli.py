@@ -27,6 +27,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rrd", metavar="FILE", help="also write the run to this rerun .rrd file (the dashboard's entity paths)")
 
 
+def _f(v) -> str:
+    """A metric for the text report ("n/a" when the run ended before it applies)."""
+    return "n/a" if v is None else f"{v:.2f}"
+
+
 def _clean(v):
     if isinstance(v, float) and not math.isfinite(v):
         return None
@@ -81,8 +86,8 @@ def run(args: argparse.Namespace) -> int:
 
     print(f"{args.scenario} at {args.speed:g} km/h, controller {m['controller']}, preset {m['preset']}, "
           f"delay {m['delay']} / {m['delay_back']}, seed {args.seed}")
-    print(f"  before the disturbance: settling t1 = {s(m['t1_s'])}, max deviation {h}1 = {m[key1]:.2f} {unit}")
-    print(f"  after  the disturbance: settling t2 = {s(m['t2_s'])}, max deviation {h}2 = {m[key2]:.2f} {unit}")
+    print(f"  before the disturbance: settling t1 = {s(m['t1_s'])}, max deviation {h}1 = {_f(m[key1])} {unit}")
+    print(f"  after  the disturbance: settling t2 = {s(m['t2_s'])}, max deviation {h}2 = {_f(m[key2])} {unit}")
     print(f"  controller step t_E: median {m['tE_ms'] * 1000:.1f} us, p99 {m['tE_p99_ms'] * 1000:.1f} us; overruns {m['overruns']}")
     print(f"  realized delay p50: forward {m['delay_fwd_ms_p50']:.1f} ms, backward {m['delay_back_ms_p50']:.1f} ms; "
           f"wave channel energy min {m['wave_energy_min_J']:.1f} J")

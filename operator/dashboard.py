@@ -1,0 +1,406 @@
+"""`wavedrive dashboard`: every telemetry stream to rerun, live and recorded.
+
+A process of its own (never part of a control loop): it subscribes to the
+vehicle's whole key tree (``<subscribe_prefix>/<id>/**``: state, waves,
+camera, events, operator inputs) and to ``[dashboard] extra_keys`` (netem
+statistics), and
+
+- logs to rerun through `wavedrive.common.rrlog` (entity paths, blueprint):
+  any combination of a running viewer (``--connect rerun+http://...``), a
+  native viewer it spawns (``--spawn``), a web viewer it serves
+  (``--web``, bound to ``--web-bind``, loopback by default) and an .rrd file
+  (``--save FILE``);
+- writes every received sample byte for byte to a raw log (``--raw FILE``,
+  `wavedrive.common.rawlog`), which `wavedrive replay` re-publishes.
+
+The Zenoh callback only stamps, appends to the raw log's buffer and queues;
+the main thread decodes and logs in batches (``flush_hz``, `rr.send_columns`
+for scalars). SIGTERM/SIGINT (or ``--duration``) stop it cleanly: the queue
+is drained, rerun's sinks are flushed and closed (the .rrd gets its footer),
+the raw log is flushed, fsynced and closed.
+
+``--connect`` takes both kinds of address: a rerun URL (``rerun+http://``,
+``rerun+https://``, ``http://``) is a viewer; anything else is a Zenoh
+endpoint, as for every other wavedrive process.
+
+Analytics: every rerun viewer this command starts runs with
+`rrlog.viewer_env` (``CI=1``: re_analytics 0.41 disables itself).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+
+from wavedrive.common import config
+
+VIEWER_SCHEMES = ("rerun+http://", "rerun+https://", "rerun://", "http://", "https://")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.description = (p.description or "") + (". --connect takes Zenoh endpoints (tcp/HOST:PORT) and rerun viewer URLs "
+                                             "(rerun+http://HOST:PORT/proxy) alike; viewers started here run with analytics off.")
+    config.add_common_arguments(p)
+    g = p.add_argument_group("dashboard")
+    g.add_argument("--spawn", action="store_true", help="start a local native rerun viewer and stream to it")
+    g.add_argument("--web", action="store_true", help="serve a web viewer from this machine (http://WEB_BIND:WEB_PORT)")
+    g.add_argument("--web-bind", metavar="ADDR", help="address the web viewer and its gRPC server bind to (default 127.0.0.1, dashboard.web_bind)")
+    g.add_argument("--web-port", type=int, metavar="PORT", help="web viewer HTTP port (dashboard.web_port, default 9090)")
+    g.add_argument("--grpc-port", type=int, metavar="PORT", help="gRPC port of a spawned or web viewer (dashboard.grpc_port, default 9876)")
+    g.add_argument("--save", metavar="FILE.rrd", help="write the session to this rerun file (dashboard.save)")
+    g.add_argument("--raw", metavar="FILE", help="write every received message to this raw log (dashboard.raw)")
+    g.add_argument("--scenario", metavar="NAME", help="scenario whose lanes and target path the top-down view shows (overrides vehicle.scenario)")
+    g.add_argument("--speed", type=float, metavar="KMH", help="scenario speed [km/h] (overrides vehicle.speed_kmh)")
+    g.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S seconds (0: until SIGTERM/SIGINT)")
+    g.add_argument("--summary", metavar="FILE", help="write a JSON summary here at exit ('-': stdout)")
+    g.add_argument("--ready-file", metavar="FILE", help="create this file once subscribed (for supervisors such as `wavedrive demo`)")
+
+
+def split_connect(values: list[str] | None) -> tuple[list[str], list[str]]:
+    """(Zenoh endpoints, rerun viewer URLs) from the ``--connect`` values."""
+    zen, viewers = [], []
+    for v in values or []:
+        (viewers if v.startswith(VIEWER_SCHEMES) else zen).append(v)
+    return zen, viewers
+
+
+def config_from_args(args: argparse.Namespace) -> tuple[config.Config, list[str]]:
+    zen, viewers = split_connect(args.connect)
+    args.connect = zen or None
+    cfg = config.from_args(args)
+    d: dict = {}
+    for name in ("web_bind", "web_port", "grpc_port", "save", "raw"):
+        v = getattr(args, name, None)
+        if v is not None:
+            d[name] = v
+    if args.spawn:
+        d["spawn"] = True
+    if args.web:
+        d["web"] = True
+    patch: dict = {"dashboard": d} if d else {}
+    if args.scenario:
+        patch["vehicle"] = {"scenario": args.scenario}
+    if args.speed is not None:
+        patch.setdefault("vehicle", {})["speed_kmh"] = args.speed
+    if patch:
+        cfg = config.merge(cfg, patch, source="command line")
+    if cfg.dashboard.connect:
+        viewers.append(cfg.dashboard.connect)
+    return cfg, viewers
+
+
+def rerun_executable() -> str:
+    """The rerun viewer that ships with the installed SDK (same version), else PATH's."""
+    try:
+        import rerun_cli
+
+        exe = os.path.join(os.path.dirname(rerun_cli.__file__), "rerun")
+        if os.path.exists(exe):
+            return exe
+    except ImportError:
+        pass
+    exe = shutil.which("rerun")
+    if exe is None:
+        raise FileNotFoundError("no rerun viewer executable found (install rerun-sdk)")
+    return exe
+
+
+def start_viewer(*, web: bool, bind: str, grpc_port: int, web_port: int) -> tuple[subprocess.Popen, str]:
+    """Start a rerun viewer process (analytics off); returns it and the gRPC URL to log to.
+
+    ``web``: ``rerun --serve-web`` (HTTP on ``bind:web_port``, gRPC on
+    ``bind:grpc_port``), else a native viewer listening on ``grpc_port``.
+    """
+    exe = rerun_executable()
+    if web:
+        argv = [exe, "--serve-web", "--bind", bind, "--port", str(grpc_port), "--web-viewer-port", str(web_port)]
+        host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
+    else:
+        argv = [exe, "--port", str(grpc_port), "--expect-data-soon", "--memory-limit", "50%"]
+        host = "127.0.0.1"
+    proc = subprocess.Popen(argv, env=_viewer_env(), stdin=subprocess.DEVNULL, start_new_session=not web)
+    return proc, f"rerun+http://{host}:{grpc_port}/proxy"
+
+
+def _viewer_env() -> dict:
+    from wavedrive.common.rrlog import viewer_env
+
+    env = viewer_env()
+    env.setdefault("RUST_LOG", "warn")
+    return env
+
+
+def _wait_port(host: str, port: int, timeout: float) -> bool:
+    import socket
+
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        try:
+            with socket.create_connection((host, port), timeout=0.2):
+                return True
+        except OSError:
+            time.sleep(0.05)
+    return False
+
+
+class Dashboard:
+    """Receive -> raw log -> decode -> rerun. ``rec``: a RecordingStream or None
+    (raw log only); ``raw``: a `RawWriter` or None; ``clock``: monotonic ns."""
+
+    def __init__(self, cfg: config.Config, bus, rec, raw, clock=time.monotonic_ns) -> None:
+        from wavedrive.common import bus as bus_mod
+        from wavedrive.common import wire
+
+        self.wire = wire
+        self.cfg, self.bus, self.rec, self.raw, self.clock = cfg, bus, rec, raw, clock
+        self.t0 = clock()
+        self.queue = bus_mod.Fifo(maxlen=50_000)
+        self.logger = None
+        if rec is not None:
+            from wavedrive.common import rrlog
+
+            d = cfg.dashboard
+            self.logger = rrlog.TelemetryLogger(rec, self.t0, camera_fps=d.camera_fps, path_points=d.path_points,
+                                                histogram_max_ms=d.histogram_max_ms, histogram_bins=d.histogram_bins)
+        self.received = 0
+        self.rejected = 0
+        self.other = 0
+        self.by_stream: dict[str, int] = {}
+        self.key_exprs = [f"{cfg.network.subscribe_prefix}/{cfg.vehicle_id}/**", *cfg.dashboard.extra_keys]
+        self._subs = [bus.subscribe(k, self._on_sample) for k in dict.fromkeys(self.key_exprs)]
+
+    def _on_sample(self, key: str, payload: bytes, t_recv_ns: int) -> None:
+        # Zenoh's thread: stamp (done by the bus), record, queue. Nothing slow here.
+        if self.raw is not None:
+            self.raw.write(key, t_recv_ns, payload)
+        self.queue(key, payload, t_recv_ns)
+
+    def pump(self) -> int:
+        """Decode and log everything queued; send the batches. Returns samples handled."""
+        items = self.queue.drain()
+        wire = self.wire
+        for key, payload, t in items:
+            self.received += 1
+            msg = wire.decode(payload)
+            if isinstance(msg, wire.Rejected):
+                data = _generic(payload)
+                if isinstance(data, dict) and self.logger is not None:
+                    self.other += 1
+                    self.logger.on_other(key, data, t)
+                else:
+                    self.rejected += 1
+                continue
+            name = type(msg).__name__
+            self.by_stream[name] = self.by_stream.get(name, 0) + 1
+            if self.logger is not None:
+                try:
+                    self.logger.on_message(key, msg, t)
+                except Exception as e:  # a logging bug must not stop the dashboard
+                    self.rejected += 1
+                    print(f"wavedrive dashboard: logging {name} from {key} failed: {e!r}", file=sys.stderr)
+        if self.logger is not None:
+            self.logger.flush(self.clock())
+        if self.raw is not None:
+            self.raw.flush()
+        return len(items)
+
+    def close(self) -> None:
+        for s in self._subs:
+            try:
+                s.undeclare()
+            except Exception:
+                pass
+
+    def summary(self, wall_s: float, cpu_s: float) -> dict:
+        lg = self.logger
+        return {
+            "wall_s": round(wall_s, 3),
+            "cpu_s": round(cpu_s, 3),
+            "cpu_fraction": round(cpu_s / wall_s, 4) if wall_s > 0 else None,
+            "messages_received": self.received,
+            "messages_per_s": round(self.received / wall_s, 1) if wall_s > 0 else None,
+            "by_type": self.by_stream,
+            "other_maps": self.other,
+            "rejected": self.rejected,
+            "queue_dropped": self.queue.dropped,
+            "rows_sent": None if lg is None else lg.rows_sent,
+            "frames_logged": None if lg is None else lg.frames_logged,
+            "frames_skipped": None if lg is None else lg.frames_skipped,
+            "raw_records": None if self.raw is None else self.raw.records,
+            "raw_bytes": None if self.raw is None else self.raw.bytes,
+            "key_exprs": self.key_exprs,
+        }
+
+
+def _generic(payload: bytes):
+    import msgspec
+
+    try:
+        return msgspec.msgpack.decode(payload)
+    except msgspec.DecodeError:
+        return None
+
+
+def main(cfg: config.Config, viewers: list[str], *, duration_s: float = 0.0, summary_path: str | None = None,
+         stop=None, ready_file: str | None = None) -> int:
+    from wavedrive.common import bus as bus_mod
+    from wavedrive.common import sdnotify
+
+    d = cfg.dashboard
+    if not (d.save or d.raw or d.spawn or d.web or viewers):
+        raise ValueError("nothing to do: give at least one of --save FILE.rrd, --raw FILE, --spawn, --web, --connect rerun+http://...")
+    stop = stop or bus_mod.StopFlag()
+    if d.nice:
+        try:
+            os.nice(d.nice)  # yield the CPU to control loops on the same host
+        except OSError:
+            pass
+    children: list[subprocess.Popen] = []
+    rec = raw = None
+    t_wall0, t_cpu0 = time.monotonic(), time.process_time()
+    dash = None
+    notifier = sdnotify.Notifier()
+    try:
+        if d.save or d.spawn or d.web or viewers:
+            import rerun as rr
+
+            from wavedrive.common import rrlog
+
+            sinks = []
+            if d.save:
+                sinks.append(rr.FileSink(d.save))
+            for url in viewers:
+                sinks.append(rr.GrpcSink(url))
+            if d.spawn or d.web:
+                proc, url = start_viewer(web=d.web, bind=d.web_bind, grpc_port=d.grpc_port, web_port=d.web_port)
+                if d.web:
+                    children.append(proc)  # the web server is part of this service; stopped with it
+                host = url.split("//", 1)[1].split(":", 1)[0]
+                if not _wait_port(host, d.grpc_port, 10.0):
+                    raise RuntimeError(f"the rerun viewer did not open its gRPC port {d.grpc_port}")
+                sinks.append(rr.GrpcSink(url))
+                if d.web:
+                    print(f"wavedrive dashboard: web viewer at http://{d.web_bind}:{d.web_port}/?url={url}", file=sys.stderr)
+            rec = rr.RecordingStream(rrlog.APP_ID)
+            rec.set_sinks(*sinks, default_blueprint=rrlog.blueprint())
+            rec.send_recording_name(f"live {cfg.vehicle_id}")
+            from wavedrive.common.scenario import build
+
+            try:
+                scenario = build(cfg.vehicle.scenario, cfg.vehicle.speed_kmh)
+            except ValueError:
+                scenario = None
+            rrlog.log_static(rec, scenario, info={"vehicle_id": cfg.vehicle_id, "scenario": cfg.vehicle.scenario,
+                                                  "speed_kmh": cfg.vehicle.speed_kmh, "controller": cfg.controller.name,
+                                                  "preset": cfg.vehicle.preset, "subscribe_prefix": cfg.network.subscribe_prefix})
+        if d.raw:
+            from wavedrive.common.rawlog import RawWriter
+
+            raw = RawWriter(d.raw, {"t0_ns": time.monotonic_ns(), "vehicle_id": cfg.vehicle_id, "source": "wavedrive dashboard"})
+        with bus_mod.ZenohBus(cfg.network) as bus:
+            dash = Dashboard(cfg, bus, rec, raw)
+            notifier.ready(f"dashboard {cfg.vehicle_id}")
+            print(f"wavedrive dashboard: ready, subscribed to {', '.join(dash.key_exprs)}", file=sys.stderr, flush=True)
+            if ready_file:
+                with open(ready_file, "w") as f:
+                    f.write(str(os.getpid()))
+            period = 1.0 / d.flush_hz
+            t_end = time.monotonic() + duration_s if duration_s > 0 else None
+            while not stop.wait(period):
+                dash.pump()
+                notifier.watchdog()
+                if t_end is not None and time.monotonic() >= t_end:
+                    break
+            notifier.stopping()
+            dash.close()
+            time.sleep(0.05)
+            dash.pump()  # whatever arrived before the subscribers closed
+    finally:
+        if rec is not None:
+            try:
+                rec.flush(timeout_sec=5.0)
+            finally:
+                rec.disconnect()  # closes the file sink: the .rrd gets its footer
+        if raw is not None:
+            raw.close()
+        for p in children:
+            if p.poll() is None:
+                p.terminate()
+                try:
+                    p.wait(timeout=5)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+    if dash is not None and summary_path:
+        summ = dash.summary(time.monotonic() - t_wall0, time.process_time() - t_cpu0)
+        text = json.dumps(summ)
+        if summary_path == "-":
+            print(text, flush=True)
+        else:
+            with open(summary_path, "w") as f:
+                f.write(text)
+    return 0
+
+
+def command(*, endpoint: str | None = None, config_path: str | None = None, vehicle_id: str | None = None,
+            save: str | None = None, raw: str | None = None, spawn: bool = False, web: bool = False,
+            duration: float = 0.0, summary: str | None = None, listen: str | None = None,
+            scenario: str | None = None, speed_kmh: float | None = None, ready_file: str | None = None,
+            extra: list[str] | None = None) -> list[str]:
+    """The command line of a dashboard process (for `wavedrive demo` and the
+    live experiment: start it with ``subprocess.Popen(command(...))``, wait
+    for ``ready_file`` to exist, stop it with SIGTERM; its files are complete
+    once it has exited). ``endpoint``: a Zenoh endpoint to connect to (the
+    vehicle's); ``listen``: one of its own, so that peers which did not
+    connect to it (the operator) reach it through gossip."""
+    argv = [sys.executable, "-m", "wavedrive.common", "dashboard"]
+    if config_path:
+        argv += ["--config", config_path]
+    if vehicle_id:
+        argv += ["--vehicle-id", vehicle_id]
+    if endpoint:
+        argv += ["--connect", endpoint]
+    if listen:
+        argv += ["--listen", listen]
+    if scenario:
+        argv += ["--scenario", scenario]
+    if speed_kmh is not None:
+        argv += ["--speed", str(speed_kmh)]
+    if ready_file:
+        argv += ["--ready-file", ready_file]
+    if save:
+        argv += ["--save", save]
+    if raw:
+        argv += ["--raw", raw]
+    if spawn:
+        argv.append("--spawn")
+    if web:
+        argv.append("--web")
+    if duration:
+        argv += ["--duration", str(duration)]
+    if summary:
+        argv += ["--summary", summary]
+    return argv + list(extra or [])
+
+
+def run(args: argparse.Namespace) -> int:
+    from wavedrive.common import bus as bus_mod
+
+    try:
+        cfg, viewers = config_from_args(args)
+    except config.ConfigError as e:
+        print(f"wavedrive dashboard: {e}", file=sys.stderr)
+        return 2
+    stop = bus_mod.StopFlag()
+    bus_mod.install_signal_handlers(stop)
+    try:
+        return main(cfg, viewers, duration_s=args.duration, summary_path=args.summary, stop=stop,
+                    ready_file=args.ready_file)
+    except (ValueError, OSError, RuntimeError) as e:
+        print(f"wavedrive dashboard: {e}", file=sys.stderr)
+        return 2
