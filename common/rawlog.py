@@ -16,12 +16,14 @@ whole or not at all from the reader's point of view: a file cut short (power
 loss) reads up to its last complete record (`RawReader.truncated` says so).
 
 `wavedrive replay FILE` re-publishes the records on Zenoh at the recorded pace
-(``--speed`` scales it) with each stream's own QoS (`wavedrive.common.keys`).
+(``--speed`` scales it) with each stream's own priority (`wavedrive.common.keys`)
+but congestion control BLOCK throughout, so that no recorded sample is dropped.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import struct
 import sys
 import threading
@@ -243,7 +245,12 @@ def run(args: argparse.Namespace) -> int:
                     key = keys.swap_prefix(key, *swap)
                 except ValueError:
                     pass
-            bus.publish(key, rec.payload, keys.stream_of(key))
+            stream = keys.stream_of(key)
+            if stream is not None and stream.congestion != "BLOCK":
+                # Each stream's priority, but nothing dropped: a replay is for
+                # analysis, every recorded sample should arrive.
+                stream = dataclasses.replace(stream, congestion="BLOCK")
+            bus.publish(key, rec.payload, stream)
             sent += 1
         time.sleep(0.2)  # let the last samples leave before the session closes
     print(f"wavedrive replay: {sent} messages re-published from {args.file}"

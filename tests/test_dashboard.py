@@ -1,0 +1,245 @@
+"""The dashboard (issue 7): a headless demo's .rrd read back with rerun's reader,
+the raw log round trip through `wavedrive replay`, `wavedrive sim --rrd`
+writing the same entity paths, the web viewer on loopback, analytics off."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from wavedrive.common import rawlog, rrlog
+
+WAVEDRIVE = [sys.executable, "-m", "wavedrive.common"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+DRIVE_S = 5.0
+SPEED_MS = 60 / 3.6
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    """One headless demo with the dashboard saving an .rrd and a raw log."""
+    tmp = tmp_path_factory.mktemp("demo")
+    env = dict(os.environ, SDL_VIDEODRIVER="dummy", SDL_AUDIODRIVER="dummy", PYGAME_HIDE_SUPPORT_PROMPT="1")
+    env.pop("NOTIFY_SOCKET", None)
+    rrd, raw = tmp / "session.rrd", tmp / "session.wdraw"
+    p = subprocess.run([*WAVEDRIVE, "demo", "--headless", "--duration", str(DRIVE_S), "--rrd", str(rrd),
+                        "--raw", str(raw), "--json", "--quiet", "--vehicle-id", "dash"],
+                       env=env, cwd=tmp, capture_output=True, text=True, timeout=90)
+    assert p.returncode == 0, p.stderr[-3000:]
+    result = json.loads(p.stdout.strip().splitlines()[-1])
+    return {"rrd": rrd, "raw": raw, "result": result, "env": env, "tmp": tmp, "content": rrlog.read_rrd(str(rrd))}
+
+
+LIVE_PATHS = {*rrlog.PATHS, rrlog.CAMERA, rrlog.CAR, rrlog.PATH, rrlog.DESIRED, rrlog.DESIRED_POINT, rrlog.LANES,
+              rrlog.TARGET, rrlog.HIST_FWD, rrlog.HIST_BACK, rrlog.EVENTS, rrlog.INFO}
+
+
+def test_headless_demo_writes_an_rrd_with_the_dashboard_paths(demo):
+    from rerun.chunk import RrdReader
+
+    content, result = demo["content"], demo["result"]
+    assert result["exit_codes"]["dashboard"] == 0 and result["rrd"] == str(demo["rrd"])
+    missing = LIVE_PATHS - set(content)
+    assert not missing, missing
+    assert RrdReader(str(demo["rrd"])).blueprints(), "the blueprint is saved with the recording"
+    # Static geometry once, as static; telemetry on both timelines.
+    for path in (rrlog.LANES, rrlog.TARGET, rrlog.INFO):
+        assert content[path]["static"] and content[path]["rows"] == 1, path
+    for path in (rrlog.V, rrlog.DELAY_FWD, rrlog.CAR):
+        assert {rrlog.VEHICLE_TIME, rrlog.RECEIVE_TIME} <= content[path]["timelines"], path
+    # About one state per period of the drive, one image per few frames.
+    v = content[rrlog.V]["scalars"]
+    assert 0.8 * DRIVE_S * 50 < len(v) < 1.6 * DRIVE_S * 50
+    assert content[rrlog.CAMERA]["rows"] > DRIVE_S * 5
+    # Plausible values: speed near the 60 km/h target, loopback delays of a millisecond or so.
+    assert abs(np.median(v) - SPEED_MS) < 1.0, np.median(v)
+    assert abs(np.median(content[rrlog.V_D]["scalars"]) - SPEED_MS) < 1.5
+    for path in (rrlog.DELAY_FWD, rrlog.DELAY_BACK):
+        d = content[path]["scalars"]
+        assert len(d) > 20 and 0 < np.median(d) < 5, (path, np.median(d))
+    assert np.max(np.abs(content[rrlog.E_LAT]["scalars"])) < 1.0
+    assert np.abs(content[rrlog.F_C]["scalars"]).max() > 0
+    texts = [t[0] if isinstance(t, list) else t for t in content[rrlog.EVENTS]["texts"]]
+    assert any("ARMED" in t for t in texts) and any("STOPPED" in t for t in texts), texts
+    dash = result["dashboard"]
+    assert dash["rejected"] == 0 and dash["queue_dropped"] == 0
+    assert {"VehicleState", "ForwardWave", "BackwardWave", "OperatorInput", "CameraFrame"} <= set(dash["by_type"])
+
+
+def _start_dashboard(args, env, ready):
+    proc = subprocess.Popen([*WAVEDRIVE, "dashboard", "--ready-file", str(ready), *args], env=env,
+                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    t_end = time.monotonic() + 30
+    while not ready.exists():
+        assert proc.poll() is None, proc.communicate()[1][-2000:]
+        assert time.monotonic() < t_end, "dashboard not ready"
+        time.sleep(0.05)
+    return proc
+
+
+def _stop(proc, timeout=20):
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=timeout)
+    assert proc.returncode == 0, err[-2000:]
+    return out, err
+
+
+def _per_key(recs) -> dict[str, list[bytes]]:
+    out: dict[str, list[bytes]] = {}
+    for r in recs:
+        out.setdefault(r.key, []).append(r.payload)
+    return out
+
+
+def test_raw_log_round_trip_through_replay(demo, tmp_path):
+    header, first = rawlog.read_all(str(demo["raw"]))
+    assert header["vehicle_id"] == "dash" and len(first) > 500
+    assert demo["result"]["dashboard"]["raw_records"] == len(first)
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    again, rrd = tmp_path / "again.wdraw", tmp_path / "again.rrd"
+    dash = _start_dashboard(["--listen", ep, "--vehicle-id", "dash", "--raw", str(again), "--save", str(rrd),
+                             "--summary", "-"], demo["env"], tmp_path / "ready")
+    try:
+        speed = 2.0
+        p = subprocess.run([*WAVEDRIVE, "replay", str(demo["raw"]), "--connect", ep, "--speed", str(speed), "--wait", "1"],
+                           env=demo["env"], capture_output=True, text=True, timeout=60)
+        assert p.returncode == 0, p.stderr
+        assert f"{len(first)} messages re-published" in p.stderr
+        time.sleep(0.5)
+    finally:
+        out, _ = _stop(dash)  # SIGTERM: files flushed and closed
+    _, second = rawlog.read_all(str(again))
+    # Every message, byte for byte, in the same order per key.
+    a, b = _per_key(first), _per_key(second)
+    diff = {k: (len(a.get(k, [])), len(b.get(k, [])), len(set(a.get(k, [])) - set(b.get(k, []))))
+            for k in set(a) | set(b) if a.get(k) != b.get(k)}
+    assert not diff, f"(recorded, re-recorded, missing) per key: {diff}"
+    # At the recorded pace (scaled by --speed).
+    span = lambda recs: (recs[-1].t_recv_ns - recs[0].t_recv_ns) / 1e9  # noqa: E731
+    assert abs(span(second) - span(first) / speed) < 0.25 * span(first) / speed, (span(first), span(second))
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["messages_received"] == len(first) and summary["rejected"] == 0
+    assert rrlog.V in rrlog.read_rrd(str(rrd))
+
+
+def test_sim_rrd_has_the_live_entity_paths(demo, tmp_path):
+    rrd = tmp_path / "sim.rrd"
+    p = subprocess.run([*WAVEDRIVE, "sim", "lateral", "--duration", "6", "--delay", "const:100", "--delay-back", "const:40",
+                        "--rrd", str(rrd), "--json"], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    sim = rrlog.read_rrd(str(rrd))
+    live = set(demo["content"]) - {rrlog.CAMERA}  # the simulator has no camera
+    assert live <= set(sim), live - set(sim)
+    assert np.allclose(sim[rrlog.DELAY_FWD]["scalars"], 100.0) and np.allclose(sim[rrlog.DELAY_BACK]["scalars"], 40.0)
+    v = sim[rrlog.V]["scalars"]
+    assert len(v) == 300 and abs(np.median(v) - SPEED_MS) < 0.5
+    # The lane change happens on the top-down target path and in the lateral error's range.
+    assert np.ptp(sim[rrlog.E_LAT]["scalars"]) > 0.0
+    assert set(rrlog.TIMELINES) <= sim[rrlog.V]["timelines"]
+
+
+def test_raw_reader_stops_at_a_truncated_record_and_rejects_other_files(tmp_path):
+    path = tmp_path / "t.wdraw"
+    with rawlog.RawWriter(str(path), {"vehicle_id": "x"}) as w:
+        for i in range(5):
+            w.write(f"k/{i % 2}", 1000 + i, bytes([i]) * (i + 1))
+    data = path.read_bytes()
+    path.write_bytes(data[:-3])
+    with rawlog.RawReader(str(path)) as r:
+        recs = list(r)
+        assert r.truncated and r.header["vehicle_id"] == "x"
+    assert [x.payload for x in recs] == [bytes([i]) * (i + 1) for i in range(4)]
+    other = tmp_path / "o.rrd"
+    other.write_bytes(b"RRF2" + b"\0" * 40)
+    with pytest.raises(rawlog.RawLogError, match="not a wavedrive raw log"):
+        rawlog.RawReader(str(other))
+    p = subprocess.run([*WAVEDRIVE, "replay", str(other)], capture_output=True, text=True, timeout=30)
+    assert p.returncode == 2 and "not a wavedrive raw log" in p.stderr
+
+
+def test_dashboard_refuses_to_run_without_a_sink(child_env):
+    p = subprocess.run([*WAVEDRIVE, "dashboard", "--duration", "1"], env=child_env, capture_output=True, text=True, timeout=30)
+    assert p.returncode == 2 and "nothing to do" in p.stderr
+
+
+def test_connect_takes_zenoh_endpoints_and_viewer_urls():
+    from wavedrive.operator.dashboard import split_connect
+
+    assert split_connect(["tcp/127.0.0.1:7447", "rerun+http://127.0.0.1:9876/proxy"]) == (
+        ["tcp/127.0.0.1:7447"], ["rerun+http://127.0.0.1:9876/proxy"])
+
+
+def _listening(port: int) -> list[str]:
+    """Local addresses (hex, /proc/net/tcp{,6}) listening on ``port``."""
+    out = []
+    for name in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            lines = open(name).read().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            f = line.split()
+            addr, port_hex = f[1].rsplit(":", 1)
+            if int(port_hex, 16) == port and f[3] == "0A":
+                out.append(addr)
+    return out
+
+
+def test_web_viewer_is_served_on_loopback_only(tmp_path, child_env):
+    import urllib.request
+
+    web, grpc = free_port(), free_port()
+    dash = _start_dashboard(["--listen", f"tcp/127.0.0.1:{free_port()}", "--web", "--web-port", str(web),
+                             "--grpc-port", str(grpc)], child_env, tmp_path / "ready")
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=10) as r:
+            assert r.status == 200
+        for port in (web, grpc):
+            addrs = _listening(port)
+            assert addrs and all(a == "0100007F" for a in addrs), (port, addrs)  # 127.0.0.1, nothing else
+    finally:
+        _, err = _stop(dash)
+    assert "web viewer at http://127.0.0.1:" in err
+
+
+def test_viewers_we_start_have_analytics_off(tmp_path):
+    """rerun 0.41's viewer logs why analytics is off; with a fresh home (the
+    default configuration: analytics on) only our environment can turn it off."""
+    import queue
+    import threading
+
+    from wavedrive.operator.dashboard import rerun_executable
+
+    env = rrlog.viewer_env({"PATH": os.environ.get("PATH", ""), "HOME": str(tmp_path), "FORCE_RERUN_ANALYTICS": "1"})
+    assert env["CI"] and "FORCE_RERUN_ANALYTICS" not in env
+    env["RUST_LOG"] = "re_analytics=debug"
+    proc = subprocess.Popen([rerun_executable(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(free_port())],
+                            env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines: queue.Queue = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(l) for l in proc.stdout], daemon=True).start()
+    seen = []
+    try:
+        t_end = time.monotonic() + 15
+        while time.monotonic() < t_end and not any("Analytics disabled" in l for l in seen):
+            try:
+                seen.append(lines.get(timeout=0.2))
+            except queue.Empty:
+                pass
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+    assert any("Analytics disabled on CI" in l for l in seen), "".join(seen)[-2000:]
