@@ -230,7 +230,9 @@ def run(args: argparse.Namespace) -> int:
     result["headless"] = headless
     result["netem"] = bool(args.delay)
     result["interrupted"] = interrupted
-    result["exit_codes"] = {n: p.returncode for n, p in procs.items()}
+    result["exit_codes"] = {n: p.returncode for n, p in procs.items() if n != "dashboard"}
+    if "dashboard" in procs:
+        result["dashboard_exit_code"] = procs["dashboard"].returncode
     if args.json:
         print(json.dumps(result), flush=True)
     else:
@@ -239,7 +241,7 @@ def run(args: argparse.Namespace) -> int:
                   "delay_fwd_ms_p50", "delay_back_ms_p50", "camera_ms_p50", "max_lateral_error_m",
                   "max_speed_error_kmh", "vehicle_mode", "rrd", "raw"):
             print(f"{k:>24}: {result.get(k)}")
-    ok = bool(veh) and bool(op) and all(c == 0 for c in result["exit_codes"].values())
+    ok = bool(veh) and bool(op) and all(p.returncode == 0 for p in procs.values())
     return 0 if ok else 1
 
 

@@ -52,7 +52,7 @@ def test_headless_demo_writes_an_rrd_with_the_dashboard_paths(demo):
     from rerun.chunk import RrdReader
 
     content, result = demo["content"], demo["result"]
-    assert result["exit_codes"]["dashboard"] == 0 and result["rrd"] == str(demo["rrd"])
+    assert result["dashboard_exit_code"] == 0 and result["rrd"] == str(demo["rrd"])
     missing = LIVE_PATHS - set(content)
     assert not missing, missing
     assert RrdReader(str(demo["rrd"])).blueprints(), "the blueprint is saved with the recording"
