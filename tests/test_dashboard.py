@@ -243,3 +243,36 @@ def test_viewers_we_start_have_analytics_off(tmp_path):
         proc.terminate()
         proc.wait(timeout=10)
     assert any("Analytics disabled on CI" in l for l in seen), "".join(seen)[-2000:]
+
+
+def test_netem_statistics_are_logged_generically_and_junk_is_survived(tmp_path, child_env):
+    import msgspec
+
+    from wavedrive.common import bus as bus_mod
+    from wavedrive.common import config, keys, wire
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    rrd = tmp_path / "netem.rrd"
+    dash = _start_dashboard(["--listen", ep, "--vehicle-id", "n1", "--save", str(rrd), "--summary", "-"], child_env,
+                            tmp_path / "ready")
+    try:
+        with bus_mod.ZenohBus(config.NetworkConfig(connect=[ep])) as b:
+            time.sleep(1.0)
+            for i in range(20):
+                stats = {"type": "netem_stats", "fwd": {"delay_ms": 100.0 + i, "dropped": i}, "back": {"delay_ms": 50.0}, "label": "gev"}
+                b.publish("wavedrive-netem/stats/n1", msgspec.msgpack.encode(stats), keys.VEH_EVENT)
+                b.publish("wavedrive/n1/veh/state", b"\xc1\xc1 not msgpack", keys.VEH_EVENT)
+                b.publish("wavedrive/n1/veh/event", wire.encode(wire.ModeEvent(seq=i, t_send_ns=1, origin="vehicle",
+                                                                                mode=wire.Mode.FAULT, reason=f"test {i}")), keys.VEH_EVENT)
+                time.sleep(0.02)
+            time.sleep(0.5)
+    finally:
+        out, _ = _stop(dash)
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["rejected"] == 20 and summary["other_maps"] == 20 and summary["by_type"] == {"ModeEvent": 20}
+    content = rrlog.read_rrd(str(rrd))
+    fwd = content["netem/stats/n1/fwd/delay_ms"]["scalars"]
+    assert list(fwd) == [100.0 + i for i in range(20)]
+    assert list(content["netem/stats/n1/fwd/dropped"]["scalars"]) == list(range(20))
+    assert "netem/stats/n1/label" not in content  # text is not a series
+    assert len(content[rrlog.EVENTS]["texts"]) == 20
