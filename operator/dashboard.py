@@ -121,7 +121,9 @@ def start_viewer(*, web: bool, bind: str, grpc_port: int, web_port: int) -> tupl
         argv = [exe, "--serve-web", "--bind", bind, "--port", str(grpc_port), "--web-viewer-port", str(web_port)]
         host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
     else:
-        argv = [exe, "--port", str(grpc_port), "--expect-data-soon", "--memory-limit", "50%"]
+        if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            raise RuntimeError("--spawn needs a display (DISPLAY or WAYLAND_DISPLAY); on a headless host use --web or --save")
+        argv = [exe, "--bind", "127.0.0.1", "--port", str(grpc_port), "--expect-data-soon", "--memory-limit", "50%"]
         host = "127.0.0.1"
     proc = subprocess.Popen(argv, env=_viewer_env(), stdin=subprocess.DEVNULL, start_new_session=not web)
     return proc, f"rerun+http://{host}:{grpc_port}/proxy"
@@ -281,8 +283,9 @@ def main(cfg: config.Config, viewers: list[str], *, duration_s: float = 0.0, sum
                 if d.web:
                     children.append(proc)  # the web server is part of this service; stopped with it
                 host = url.split("//", 1)[1].split(":", 1)[0]
-                if not _wait_port(host, d.grpc_port, 10.0):
-                    raise RuntimeError(f"the rerun viewer did not open its gRPC port {d.grpc_port}")
+                if not _wait_port(host, d.grpc_port, 10.0) or proc.poll() is not None:
+                    raise RuntimeError(f"the rerun viewer did not open its gRPC port {d.grpc_port}"
+                                       + ("" if proc.poll() is None else f" (it exited with code {proc.returncode})"))
                 sinks.append(rr.GrpcSink(url))
                 if d.web:
                     print(f"wavedrive dashboard: web viewer at http://{d.web_bind}:{d.web_port}/?url={url}", file=sys.stderr)
