@@ -209,8 +209,7 @@ class DashboardConfig(_Section):
     (netem statistics; any MessagePack map is logged field by field).
     ``flush_hz``: how often buffered rows are sent (`rr.send_columns`).
     ``camera_fps``: most camera frames per second passed on to rerun (the raw
-    log keeps every frame). ``path_points``: points kept in the top-down
-    path strips. ``histogram_max_ms``/``histogram_bins``: the delay histogram.
+    log keeps every frame). ``histogram_max_ms``/``histogram_bins``: the delay histogram.
     ``nice``: scheduling niceness added at start, so that on a shared host the
     dashboard yields the CPU to the vehicle's and operator's control loops.
     """
@@ -226,7 +225,6 @@ class DashboardConfig(_Section):
     extra_keys: list[KeyExpr] = msgspec.field(default_factory=lambda: ["wavedrive-netem/stats/**"])
     flush_hz: Annotated[float, Meta(gt=0, le=100)] = 10.0
     camera_fps: Annotated[float, Meta(gt=0, le=240)] = 15.0
-    path_points: Annotated[int, Meta(ge=10, le=1_000_000)] = 5000
     histogram_max_ms: Annotated[float, Meta(gt=0, le=1e5)] = 400.0
     histogram_bins: Annotated[int, Meta(ge=2, le=1000)] = 80
     nice: Annotated[int, Meta(ge=0, le=19)] = 10

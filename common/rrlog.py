@@ -15,8 +15,9 @@ Entity paths (`PATHS` lists the scalar ones)::
     topdown/target            LineStrips2D, static: the scenario's target path
     topdown/cones             Boxes2D, static: cones (if the scenario has any)
     topdown/car               LineStrips2D: the car's outline at its pose
-    topdown/path              LineStrips2D: where the car has been
-    topdown/desired           LineStrips2D: the desired trajectory (X_d, Y_d)
+    topdown/path              LineStrips2D: where the car has been (new segments
+                              per batch; the blueprint shows all up to the cursor)
+    topdown/desired           LineStrips2D: the desired trajectory (X_d, Y_d), likewise
     topdown/desired_point     Points2D: the current desired point
     plots/speed/v, v_d        Scalars [m/s]: speed and desired speed
     plots/error/lateral       Scalars [m]: cross-track error to the desired trajectory
@@ -114,11 +115,16 @@ def blueprint():
     left, the time series in the middle, histogram and events on the right."""
     import rerun.blueprint as rrb
 
+    # The path strips are logged in segments: show every segment up to the cursor.
+    history = rrb.VisibleTimeRanges([
+        rrb.VisibleTimeRange(name, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())
+        for name in TIMELINES])
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
                 rrb.Spatial2DView(origin="camera", name="camera"),
-                rrb.Spatial2DView(origin="topdown", name="top-down (X east, Y north) [m]"),
+                rrb.Spatial2DView(origin="topdown", name="top-down (X east, Y north) [m]",
+                                  overrides={PATH: history, DESIRED: history}),
                 row_shares=[1, 1],
             ),
             rrb.Vertical(
@@ -193,13 +199,14 @@ class TelemetryLogger:
 
     ``rec``: a ``rerun.RecordingStream``. ``t0_ns``: the dashboard's clock
     origin for ``receive_time``. ``camera_fps``: most frames per second passed
-    on. ``path_points``: points kept per top-down strip. Histogram: bins of
-    ``histogram_max_ms / histogram_bins`` ms (the last bin counts everything
-    beyond). Pure bookkeeping plus rerun calls; it reads no clock itself.
+    on. Path strips: each `flush` logs only the points added since the last
+    one. Histogram: bins of ``histogram_max_ms / histogram_bins`` ms (the last
+    bin counts everything beyond), logged at most every ``histogram_period_s``. Pure bookkeeping plus rerun calls; it reads no clock itself.
     """
 
-    def __init__(self, rec, t0_ns: int, *, camera_fps: float = 15.0, path_points: int = 5000,
-                 histogram_max_ms: float = 400.0, histogram_bins: int = 80, car_size: tuple[float, float] = (4.5, 1.8)) -> None:
+    def __init__(self, rec, t0_ns: int, *, camera_fps: float = 15.0, histogram_max_ms: float = 400.0,
+                 histogram_bins: int = 80, histogram_period_s: float = 1.0,
+                 car_size: tuple[float, float] = (4.5, 1.8)) -> None:
         import rerun as rr
 
         self.rr = rr
@@ -208,11 +215,12 @@ class TelemetryLogger:
         self.series: dict[str, _Series] = {}
         self.camera_period_ns = int(1e9 / camera_fps)
         self._last_frame_ns: int | None = None
-        self.path_points = path_points
         self.car_size = car_size
-        self.path: list[list[float]] = []
+        self.path: list[list[float]] = []  # points since the last flush, after the last one logged
         self.desired: list[list[float]] = []
         self._path_dirty = False
+        self.hist_period_ns = int(histogram_period_s * 1e9)
+        self._last_hist_ns: int | None = None
         self.edges = np.linspace(0.0, histogram_max_ms, histogram_bins + 1)
         self.hist_fwd = np.zeros(histogram_bins, dtype=np.int64)
         self.hist_back = np.zeros(histogram_bins, dtype=np.int64)
@@ -335,9 +343,6 @@ class TelemetryLogger:
         rr = self.rr
         self.path.append([s.x, s.y])
         self.desired.append([s.x_ref, s.y_ref])
-        if len(self.path) > self.path_points:
-            del self.path[: len(self.path) // 10]
-            del self.desired[: len(self.desired) // 10]
         self._path_dirty = True
         self._set_time(times)
         self.rec.log(CAR, rr.LineStrips2D([car_outline(s.x, s.y, s.yaw, *self.car_size)], colors=[(230, 60, 60)], radii=[0.06]))
@@ -364,14 +369,18 @@ class TelemetryLogger:
                 times = {TIMELINES[i]: b[:, i] for i in names}
                 self.rec.send_columns(path, indexes=_time_columns(rr, times), columns=rr.Scalars.columns(scalars=b[:, 3]))
                 n += len(b)
-        if (self._path_dirty or self._hist_dirty) and self.state_anchor is not None:
-            times = self._times(self.state_anchor[2] if now_ns is None else now_ns)
-            self._set_time(times)
-            if self._path_dirty:
+        hist_due = self._hist_dirty and (now_ns is None or self._last_hist_ns is None
+                                         or now_ns - self._last_hist_ns >= self.hist_period_ns)
+        if (self._path_dirty or hist_due) and self.state_anchor is not None:
+            self._set_time(self._times(self.state_anchor[2]))  # at the newest state
+            if self._path_dirty and len(self.path) > 1:
                 self.rec.log(PATH, rr.LineStrips2D([self.path], colors=[(230, 60, 60)], radii=[0.05]))
                 self.rec.log(DESIRED, rr.LineStrips2D([self.desired], colors=[(60, 200, 60)], radii=[0.04]))
+                # The next segment starts where this one ended (no gaps).
+                self.path, self.desired = self.path[-1:], self.desired[-1:]
                 self._path_dirty = False
-            if self._hist_dirty:
+            if hist_due:
+                self._last_hist_ns = now_ns
                 centres = 0.5 * (self.edges[:-1] + self.edges[1:])
                 self.rec.log(HIST_FWD, rr.BarChart(self.hist_fwd.astype(np.float64), abscissa=centres, color=(31, 119, 180)))
                 self.rec.log(HIST_BACK, rr.BarChart(self.hist_back.astype(np.float64), abscissa=centres, color=(255, 127, 14)))
@@ -399,8 +408,8 @@ def _flatten(d: dict, prefix: str = "") -> Iterable[tuple[str, float]]:
 # --- the deterministic simulator ---------------------------------------------------
 
 
-def log_sim_result(rec, res, *, path_points: int = 5000, histogram_max_ms: float = 400.0, histogram_bins: int = 80,
-                   info: dict | None = None) -> None:
+def log_sim_result(rec, res, *, histogram_max_ms: float = 400.0, histogram_bins: int = 80,
+                   info: dict | None = None, segment_s: float = 0.5) -> None:
     """Write one simulator run (`wavedrive.vehicle.sim.SimResult`) to ``rec`` in
     columns, on the same entity paths and timelines as live telemetry.
 
@@ -428,17 +437,33 @@ def log_sim_result(rec, res, *, path_points: int = 5000, histogram_max_ms: float
     idx = _time_columns(rr, {name: t for name in TIMELINES})
     for path, values in cols.items():
         rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)))
-    # The car's pose, decimated to 10 Hz; path strips and histograms at the end.
-    step = max(1, int(round(0.1 / (t[1] - t[0])))) if n > 1 else 1
-    for k in range(0, n, step):
+    # The car's pose at 10 Hz; the path strips in segments of ``segment_s``, as the
+    # live logger writes them (the blueprint shows every segment up to the cursor).
+    dt = float(t[1] - t[0]) if n > 1 else 0.02
+    step = max(1, int(round(0.1 / dt)))
+    seg = max(1, int(round(segment_s / dt)))
+    last = 0
+
+    def at(k: int) -> None:
         rec.reset_time()
         for name in TIMELINES:
             rec.set_time(name, duration=float(t[k]))
+
+    def segment(j0: int, k: int) -> None:
+        sl = slice(j0, k + 1)
+        rec.log(PATH, rr.LineStrips2D([np.column_stack([tr["X"][sl], tr["Y"][sl]])], colors=[(230, 60, 60)], radii=[0.05]))
+        rec.log(DESIRED, rr.LineStrips2D([np.column_stack([tr["Xd"][sl], tr["Yd"][sl]])], colors=[(60, 200, 60)], radii=[0.04]))
+
+    for k in range(0, n, step):
+        at(k)
         rec.log(CAR, rr.LineStrips2D([car_outline(float(tr["X"][k]), float(tr["Y"][k]), float(tr["psi"][k]))], colors=[(230, 60, 60)], radii=[0.06]))
         rec.log(DESIRED_POINT, rr.Points2D([[float(tr["Xd"][k]), float(tr["Yd"][k])]], colors=[(60, 200, 60)], radii=[0.3]))
-    sel = np.linspace(0, n - 1, min(n, path_points)).astype(int)
-    rec.log(PATH, rr.LineStrips2D([np.column_stack([tr["X"][sel], tr["Y"][sel]])], colors=[(230, 60, 60)], radii=[0.05]))
-    rec.log(DESIRED, rr.LineStrips2D([np.column_stack([tr["Xd"][sel], tr["Yd"][sel]])], colors=[(60, 200, 60)], radii=[0.04]))
+        if k - last >= seg:
+            segment(last, k)
+            last = k
+    at(n - 1)
+    if n - 1 > last:
+        segment(last, n - 1)
     edges = np.linspace(0.0, histogram_max_ms, histogram_bins + 1)
     centres = 0.5 * (edges[:-1] + edges[1:])
     for path, d, color in ((HIST_FWD, tr["T1"], (31, 119, 180)), (HIST_BACK, tr["T2"], (255, 127, 14))):

@@ -167,7 +167,7 @@ class Dashboard:
             from wavedrive.common import rrlog
 
             d = cfg.dashboard
-            self.logger = rrlog.TelemetryLogger(rec, self.t0, camera_fps=d.camera_fps, path_points=d.path_points,
+            self.logger = rrlog.TelemetryLogger(rec, self.t0, camera_fps=d.camera_fps,
                                                 histogram_max_ms=d.histogram_max_ms, histogram_bins=d.histogram_bins)
         self.received = 0
         self.rejected = 0

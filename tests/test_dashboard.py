@@ -65,6 +65,7 @@ def test_headless_demo_writes_an_rrd_with_the_dashboard_paths(demo):
     v = content[rrlog.V]["scalars"]
     assert 0.8 * DRIVE_S * 50 < len(v) < 1.6 * DRIVE_S * 50
     assert content[rrlog.CAMERA]["rows"] > DRIVE_S * 5
+    assert content[rrlog.PATH]["rows"] > DRIVE_S * 2  # the path arrives in segments, batch by batch
     # Plausible values: speed near the 60 km/h target, loopback delays of a millisecond or so.
     assert abs(np.median(v) - SPEED_MS) < 1.0, np.median(v)
     assert abs(np.median(content[rrlog.V_D]["scalars"]) - SPEED_MS) < 1.5
