@@ -207,7 +207,9 @@ class DashboardConfig(_Section):
     .rrd file; ``raw`` the raw message log (`wavedrive.common.rawlog`).
     ``extra_keys``: key expressions subscribed besides the vehicle's own tree
     (netem statistics; any MessagePack map is logged field by field).
-    ``flush_hz``: how often buffered rows are sent (`rr.send_columns`).
+    ``flush_hz``: how often buffered rows are sent (`rr.send_columns`; each
+    batch is one chunk per series, ~1.5 kB of .rrd overhead each, so this
+    trades viewer latency against file size).
     ``camera_fps``: most camera frames per second passed on to rerun (the raw
     log keeps every frame). ``histogram_max_ms``/``histogram_bins``: the delay histogram.
     ``nice``: scheduling niceness added at start, so that on a shared host the
@@ -223,7 +225,7 @@ class DashboardConfig(_Section):
     save: str = ""
     raw: str = ""
     extra_keys: list[KeyExpr] = msgspec.field(default_factory=lambda: ["wavedrive-netem/stats/**"])
-    flush_hz: Annotated[float, Meta(gt=0, le=100)] = 10.0
+    flush_hz: Annotated[float, Meta(gt=0, le=100)] = 5.0
     camera_fps: Annotated[float, Meta(gt=0, le=240)] = 15.0
     histogram_max_ms: Annotated[float, Meta(gt=0, le=1e5)] = 400.0
     histogram_bins: Annotated[int, Meta(ge=2, le=1000)] = 80
