@@ -391,6 +391,68 @@ def command(*, endpoint: str | None = None, config_path: str | None = None, vehi
     return argv + list(extra or [])
 
 
+class DashboardProcess:
+    """A `wavedrive dashboard` child process for a live run (the live
+    experiment's ``--rrd``, tests): ``with DashboardProcess(endpoint, save=...)
+    as d: ...`` starts it, waits until it is subscribed, and at exit stops it
+    with SIGTERM (files flushed and closed) and reads its summary into
+    ``d.summary``. Keyword arguments are those of `command`; ``env`` the
+    child's environment; ``timeout`` [s] for start and stop."""
+
+    def __init__(self, endpoint: str | None = None, *, env: dict | None = None, timeout: float = 30.0, **kw) -> None:
+        self.endpoint, self.env, self.timeout, self.kw = endpoint, env, timeout, kw
+        self.proc: subprocess.Popen | None = None
+        self.summary: dict = {}
+        self.stderr = ""
+
+    def __enter__(self) -> "DashboardProcess":
+        import tempfile
+
+        self._tmp = tempfile.TemporaryDirectory(prefix="wavedrive-dashboard-")
+        ready = os.path.join(self._tmp.name, "ready")
+        self._summary = os.path.join(self._tmp.name, "summary.json")
+        argv = command(endpoint=self.endpoint, ready_file=ready, summary=self._summary, **self.kw)
+        self._err = open(os.path.join(self._tmp.name, "stderr"), "w+")  # a file: a long run cannot fill a pipe
+        self.proc = subprocess.Popen(argv, env=self.env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                     stderr=self._err)
+        t_end = time.monotonic() + self.timeout
+        while not os.path.exists(ready):
+            if self.proc.poll() is not None or time.monotonic() > t_end:
+                self.stop()
+                raise RuntimeError(f"wavedrive dashboard did not start: {self.stderr[-2000:]}")
+            time.sleep(0.05)
+        return self
+
+    def stop(self) -> dict:
+        """SIGTERM, wait, and return the summary ({} if it wrote none)."""
+        import signal
+
+        p = self.proc
+        if p is not None:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+            try:
+                p.wait(timeout=self.timeout)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+            self.proc = None
+            self._err.seek(0)
+            self.stderr = self._err.read()
+            self._err.close()
+            try:
+                with open(self._summary) as f:
+                    self.summary = json.load(f)
+            except (OSError, ValueError):
+                self.summary = {}
+            self.returncode = p.returncode
+            self._tmp.cleanup()
+        return self.summary
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
 def run(args: argparse.Namespace) -> int:
     from wavedrive.common import bus as bus_mod
 

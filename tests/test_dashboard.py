@@ -252,11 +252,11 @@ def test_netem_statistics_are_logged_generically_and_junk_is_survived(tmp_path, 
     from wavedrive.common import bus as bus_mod
     from wavedrive.common import config, keys, wire
 
+    from wavedrive.operator.dashboard import DashboardProcess
+
     ep = f"tcp/127.0.0.1:{free_port()}"
     rrd = tmp_path / "netem.rrd"
-    dash = _start_dashboard(["--listen", ep, "--vehicle-id", "n1", "--save", str(rrd), "--summary", "-"], child_env,
-                            tmp_path / "ready")
-    try:
+    with DashboardProcess(listen=ep, vehicle_id="n1", save=str(rrd), env=child_env) as dash:
         with bus_mod.ZenohBus(config.NetworkConfig(connect=[ep])) as b:
             time.sleep(1.0)
             for i in range(20):
@@ -267,9 +267,8 @@ def test_netem_statistics_are_logged_generically_and_junk_is_survived(tmp_path, 
                                                                                 mode=wire.Mode.FAULT, reason=f"test {i}")), keys.VEH_EVENT)
                 time.sleep(0.02)
             time.sleep(0.5)
-    finally:
-        out, _ = _stop(dash)
-    summary = json.loads(out.strip().splitlines()[-1])
+    summary = dash.summary
+    assert dash.returncode == 0, dash.stderr[-2000:]
     assert summary["rejected"] == 20 and summary["other_maps"] == 20 and summary["by_type"] == {"ModeEvent": 20}
     content = rrlog.read_rrd(str(rrd))
     fwd = content["netem/stats/n1/fwd/delay_ms"]["scalars"]
