@@ -16,6 +16,7 @@ import sys
 # name -> (module, one-line help) or name -> (dict of sub-commands, help)
 COMMANDS: dict[str, tuple[object, str]] = {
     "sim": ("wavedrive.vehicle.sim_cli", "run a scenario in the deterministic in-process simulator"),
+    "vesc-emulator": ("wavedrive.vehicle.vesc.emulator", "emulate a VESC (firmware side, scale-car model) on a pseudo-terminal"),
     "bench": (
         {
             "sim": ("wavedrive.vehicle.bench", "simulator speed and RBFN controller step time"),

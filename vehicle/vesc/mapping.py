@@ -1,0 +1,196 @@
+"""From the tracking controller's outputs (F_c [N], delta_c [rad]) to VESC commands, and back.
+
+Drive force to motor current (quasi-static drivetrain, no rotor inertia):
+
+    T_wheel = F * r_w,   T_motor = T_wheel / (G * eta),   I = T_motor / k_t
+
+with r_w the wheel radius [m], G the motor-to-wheel reduction, eta the
+drivetrain efficiency and k_t [N m/A] the motor torque constant, taken from the
+motor's speed constant K_v [RPM/V] as k_t = 60 / (2 pi K_v). A negative F (a
+braking request while rolling forward) becomes COMM_SET_CURRENT_BRAKE with |I|.
+In duty mode F maps linearly to duty, F / F_max_duty.
+
+Steering and speed follow the F1TENTH VESC driver's linear maps
+(f1tenth/f1tenth_system ``f1tenth_stack/config/vesc.yaml``):
+
+    servo = steering_angle_to_servo_gain * delta + steering_angle_to_servo_offset
+    ERPM  = speed_to_erpm_gain * v + speed_to_erpm_offset
+
+with gain -1.2135, offset 0.5304, servo clipped to 0.15..0.85, 4614 ERPM per
+m/s and offset 0. The F1TENTH car is a Traxxas Slash 4x4 with a Velineon 3351R
+(3500 K_v, 4 poles, so 2 pole pairs); with r_w = 0.05 m the ERPM gain implies
+G = 4614 * 2 pi r_w / (60 * pole_pairs) = 12.08, close to that car's stock
+final drive, so the default gear ratio is derived from the ERPM gain and the
+two cannot disagree.
+
+All functions here are pure. Every clip and every rejected non-finite input is
+counted in :class:`MappingStats`; a non-finite input yields the safe command
+(zero brake current when force is bad, servo centre when steering is bad),
+never a non-finite number on the wire.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+from typing import Annotated
+
+import msgspec
+from msgspec import Meta
+
+from . import protocol as p
+
+Finite = Annotated[float, Meta(ge=-1e9, le=1e9)]  # bounds reject NaN and inf
+Positive = Annotated[float, Meta(gt=0.0, le=1e9)]
+NonNeg = Annotated[float, Meta(ge=0.0, le=1e9)]
+
+
+class DriveMode(str, Enum):
+    """How drive force reaches the motor."""
+
+    CURRENT = "current"  # COMM_SET_CURRENT / COMM_SET_CURRENT_BRAKE (torque control)
+    DUTY = "duty"  # COMM_SET_DUTY (open-loop voltage)
+
+
+class VescConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Everything the VESC backend needs; F1TENTH-class defaults (see the module docstring)."""
+
+    #: serial device of the VESC (USB CDC), e.g. /dev/ttyACM0
+    port: str = "/dev/ttyACM0"
+    #: baud rate; ignored by USB CDC, used by a real UART
+    baud: Annotated[int, Meta(ge=1200, le=4_000_000)] = 115200
+    #: serial read timeout [s] (the reader thread's poll period)
+    read_timeout_s: Annotated[float, Meta(gt=0.0, le=1.0)] = 0.01
+    #: a partial frame older than this is dropped [s]
+    stale_frame_s: Annotated[float, Meta(gt=0.0, le=1.0)] = 0.05
+    #: how often to retry opening a vanished port [s]
+    reconnect_interval_s: Annotated[float, Meta(gt=0.0, le=10.0)] = 0.2
+    #: the backend faults when no reply arrived for this long [s]
+    reply_timeout_s: Annotated[float, Meta(gt=0.0, le=10.0)] = 0.5
+    #: the firmware's app timeout (App settings > General > Timeout) [ms]; set
+    #: it shorter than the vehicle watchdog so the VESC brakes on its own
+    app_timeout_ms: Annotated[int, Meta(ge=0, le=60_000)] = 500
+    #: ask the VESC for IMU data (yaw, yaw rate); else pose comes from outside
+    use_imu: bool = True
+
+    drive_mode: DriveMode = DriveMode.CURRENT
+    #: wheel radius r_w [m]
+    wheel_radius_m: Positive = 0.05
+    #: motor pole pairs (Velineon 3351R: 4 poles)
+    motor_pole_pairs: Annotated[int, Meta(ge=1, le=50)] = 2
+    #: motor speed constant K_v [RPM/V] (Velineon 3351R: 3500)
+    motor_kv_rpm_per_v: Positive = 3500.0
+    #: drivetrain efficiency eta
+    drivetrain_efficiency: Annotated[float, Meta(gt=0.0, le=1.0)] = 0.9
+    #: motor current limits [A] (F1TENTH driver: current_max 100; 60 is the VESC 6 default l_current_max)
+    current_max_a: Positive = 60.0
+    brake_current_max_a: Positive = 60.0
+    #: the force that duty 1.0 stands for in duty mode [N]
+    duty_force_n: Positive = 40.0
+    duty_max: Annotated[float, Meta(gt=0.0, le=1.0)] = 0.95
+    #: forces with |F| below this command zero current (release) [N]
+    force_deadband_n: NonNeg = 0.05
+
+    speed_to_erpm_gain: Finite = 4614.0
+    speed_to_erpm_offset: Finite = 0.0
+    steering_angle_to_servo_gain: Finite = -1.2135
+    steering_angle_to_servo_offset: Finite = 0.5304
+    servo_min: Annotated[float, Meta(ge=0.0, le=1.0)] = 0.15
+    servo_max: Annotated[float, Meta(ge=0.0, le=1.0)] = 0.85
+    #: brake current for safe_stop [A], then released after brake_hold_s
+    stop_brake_current_a: NonNeg = 20.0
+    brake_hold_s: NonNeg = 0.5
+
+    def __post_init__(self) -> None:
+        if self.servo_min >= self.servo_max:
+            raise ValueError(f"servo_min ({self.servo_min}) must be below servo_max ({self.servo_max})")
+        if self.speed_to_erpm_gain == 0.0:
+            raise ValueError("speed_to_erpm_gain must be non-zero")
+        if self.steering_angle_to_servo_gain == 0.0:
+            raise ValueError("steering_angle_to_servo_gain must be non-zero")
+
+    @property
+    def torque_constant(self) -> float:
+        """k_t = 60 / (2 pi K_v) [N m/A]."""
+        return 60.0 / (2.0 * math.pi * self.motor_kv_rpm_per_v)
+
+    @property
+    def gear_ratio(self) -> float:
+        """Motor revolutions per wheel revolution implied by the ERPM gain:
+        G = gain * 2 pi r_w / (60 * pole_pairs)."""
+        return self.speed_to_erpm_gain * 2.0 * math.pi * self.wheel_radius_m / (60.0 * self.motor_pole_pairs)
+
+    @property
+    def newton_per_amp(self) -> float:
+        """Wheel force per motor amp, k_t G eta / r_w [N/A]."""
+        return self.torque_constant * self.gear_ratio * self.drivetrain_efficiency / self.wheel_radius_m
+
+    @property
+    def servo_centre(self) -> float:
+        """Servo position for delta = 0, clipped into the servo range."""
+        return min(max(self.steering_angle_to_servo_offset, self.servo_min), self.servo_max)
+
+
+@dataclass(slots=True)
+class MappingStats:
+    """How often an input was clipped or rejected."""
+
+    force_clipped: int = 0
+    servo_clipped: int = 0
+    force_nonfinite: int = 0
+    steering_nonfinite: int = 0
+
+
+def force_to_command(cfg: VescConfig, force_n: float, stats: MappingStats) -> p.SetCurrent | p.SetCurrentBrake | p.SetDuty:
+    """Drive force F [N] -> the motor command. Non-finite F -> zero-current brake (safe)."""
+    if not isinstance(force_n, (int, float)) or not math.isfinite(force_n):
+        stats.force_nonfinite += 1
+        return p.SetCurrentBrake(0.0)
+    if abs(force_n) < cfg.force_deadband_n:
+        return p.SetDuty(0.0) if cfg.drive_mode is DriveMode.DUTY else p.SetCurrent(0.0)
+    if cfg.drive_mode is DriveMode.DUTY:
+        duty = force_n / cfg.duty_force_n
+        if abs(duty) > cfg.duty_max:
+            stats.force_clipped += 1
+            duty = math.copysign(cfg.duty_max, duty)
+        return p.SetDuty(duty)
+    amps = force_n / cfg.newton_per_amp
+    if force_n > 0.0:
+        if amps > cfg.current_max_a:
+            stats.force_clipped += 1
+            amps = cfg.current_max_a
+        return p.SetCurrent(amps)
+    amps = -amps
+    if amps > cfg.brake_current_max_a:
+        stats.force_clipped += 1
+        amps = cfg.brake_current_max_a
+    return p.SetCurrentBrake(amps)
+
+
+def steering_to_servo(cfg: VescConfig, delta_rad: float, stats: MappingStats) -> float:
+    """Road-wheel angle delta [rad] -> servo position in [servo_min, servo_max].
+    Non-finite delta -> the servo centre."""
+    if not isinstance(delta_rad, (int, float)) or not math.isfinite(delta_rad):
+        stats.steering_nonfinite += 1
+        return cfg.servo_centre
+    s = cfg.steering_angle_to_servo_gain * delta_rad + cfg.steering_angle_to_servo_offset
+    if s < cfg.servo_min or s > cfg.servo_max:
+        stats.servo_clipped += 1
+        s = min(max(s, cfg.servo_min), cfg.servo_max)
+    return s
+
+
+def servo_to_steering(cfg: VescConfig, servo: float) -> float:
+    """Servo position -> road-wheel angle delta [rad] (the inverse linear map)."""
+    return (servo - cfg.steering_angle_to_servo_offset) / cfg.steering_angle_to_servo_gain
+
+
+def erpm_to_speed(cfg: VescConfig, erpm: float) -> float:
+    """Electrical RPM -> longitudinal speed [m/s]."""
+    return (erpm - cfg.speed_to_erpm_offset) / cfg.speed_to_erpm_gain
+
+
+def speed_to_erpm(cfg: VescConfig, speed: float) -> float:
+    """Longitudinal speed [m/s] -> electrical RPM."""
+    return cfg.speed_to_erpm_gain * speed + cfg.speed_to_erpm_offset
