@@ -436,12 +436,13 @@ class VescEmulator:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    d = CarParams()
     parser.add_argument("--pty", action="store_true", required=True,
                         help="serve on a new pseudo-terminal and print its path")
     parser.add_argument("--link", metavar="PATH", help="also make PATH a symlink to the pty (stable across restarts)")
-    parser.add_argument("--timeout-ms", type=int, default=CarParams.timeout_ms,
+    parser.add_argument("--timeout-ms", type=int, default=d.timeout_ms,
                         help="firmware app timeout [ms], 0 disables (default %(default)s, the firmware default)")
-    parser.add_argument("--timeout-brake-current", type=float, default=CarParams.timeout_brake_current_a,
+    parser.add_argument("--timeout-brake-current", type=float, default=d.timeout_brake_current_a,
                         help="brake current applied on timeout [A] (default %(default)s)")
     parser.add_argument("--no-imu", action="store_true", help="emulate a VESC without an IMU")
 
