@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[object, str]] = {
     "bench": (
         {
             "sim": ("wavedrive.vehicle.bench", "simulator speed and RBFN controller step time"),
+            "vesc": ("wavedrive.vehicle.vesc.bench", "VESC frame decoder throughput and pty round-trip latency"),
         },
         "benchmarks (print what they measure)",
     ),

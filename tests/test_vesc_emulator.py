@@ -152,3 +152,11 @@ def test_cli_rejects_bad_settings():
     r = subprocess.run([sys.executable, "-m", "wavedrive.common", "vesc-emulator", "--pty", "--timeout-ms", "-5"],
                        capture_output=True, text=True, timeout=30)
     assert r.returncode == 2 and "timeout_ms" in r.stderr
+
+
+def test_bench_vesc_smoke(capsys):
+    from wavedrive.common.cli import main
+
+    assert main(["bench", "vesc", "--frames", "500", "--round-trips", "30"]) == 0
+    out = capsys.readouterr().out
+    assert "(500 of 500 frames)" in out and "round trip over a pty" in out
