@@ -77,8 +77,8 @@ def test_speed_from_erpm():
 
 
 def test_config_is_frozen_and_validated():
-    cfg = msgspec.convert({"port": "/dev/ttyUSB1", "app_timeout_ms": 300}, m.VescConfig)
-    assert cfg.port == "/dev/ttyUSB1" and cfg.app_timeout_ms == 300
+    cfg = msgspec.convert({"port": "/dev/ttyUSB1", "reply_timeout_s": 0.3}, m.VescConfig)
+    assert cfg.port == "/dev/ttyUSB1" and cfg.reply_timeout_s == 0.3
     with pytest.raises(AttributeError):
         cfg.port = "x"  # type: ignore[misc]
     with pytest.raises(msgspec.ValidationError, match="servo_gain"):

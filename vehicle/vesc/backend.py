@@ -15,8 +15,8 @@ COMM_ALIVE does, so the firmware timeout guards against this process (or the
 serial link) dying; loss of the operator's commands is the vehicle watchdog's
 job, which calls ``safe_stop()``. Set the firmware's own timeout shorter than
 the vehicle watchdog as a second line of defence: in VESC Tool, App Settings >
-General, set "Timeout" (``timeout_msec``, firmware default 1000 ms) to e.g.
-``VescConfig.app_timeout_ms`` = 500 and "Timeout Brake Current"
+General, set "Timeout" (``timeout_msec``, firmware default 1000 ms) below the vehicle
+watchdog's stop delay, e.g. 300 ms, and "Timeout Brake Current"
 (``timeout_brake_current``, default 0 A) to a few amps, then write the app
 configuration. The firmware's timeout leaves the servo where it was, which is
 why ``safe_stop()`` centres it explicitly.

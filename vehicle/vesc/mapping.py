@@ -68,9 +68,6 @@ class VescConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     reconnect_interval_s: Annotated[float, Meta(gt=0.0, le=10.0)] = 0.2
     #: the backend faults when no reply arrived for this long [s]
     reply_timeout_s: Annotated[float, Meta(gt=0.0, le=10.0)] = 0.5
-    #: the firmware's app timeout (App settings > General > Timeout) [ms]; set
-    #: it shorter than the vehicle watchdog so the VESC brakes on its own
-    app_timeout_ms: Annotated[int, Meta(ge=0, le=60_000)] = 500
     #: ask the VESC for IMU data (yaw, yaw rate); else pose comes from outside
     use_imu: bool = True
 

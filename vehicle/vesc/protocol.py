@@ -47,7 +47,7 @@ import binascii
 import enum
 import math
 import struct
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import msgspec
 
@@ -686,11 +686,3 @@ def decode_reply(payload: bytes) -> Reply:
     if pid == PacketId.GET_IMU_DATA:
         return _decode_imu(payload)
     raise ProtocolError(f"unexpected VESC reply id {pid}")
-
-
-@dataclass(slots=True)
-class ReplyStats:
-    """Counts of decoded replies by kind and of undecodable payloads by reason."""
-
-    decoded: dict[str, int] = field(default_factory=dict)
-    errors: dict[str, int] = field(default_factory=dict)
