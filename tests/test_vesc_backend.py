@@ -95,8 +95,9 @@ def test_safe_stop_brakes_then_releases_and_centres_the_servo(emu):
         assert car.v > 1.0 and car.servo < 0.3
         b.measure()
         b.safe_stop()
-        assert wait_for(lambda: emu.snapshot().mode is MotorMode.BRAKE, 1.0)
-        assert emu.snapshot().servo == pytest.approx(0.53, abs=1e-3)  # int16(0.5304*1000)/1000
+        # servo centre is int16(0.5304*1000)/1000 on the wire; the two commands are separate frames
+        assert wait_for(lambda: emu.snapshot().mode is MotorMode.BRAKE and abs(emu.snapshot().servo - 0.53) < 1e-9, 1.0)
+        assert emu.snapshot().v > 0.5  # still rolling: it is the brake acting, not a stopped car
         t0 = time.monotonic()
         while time.monotonic() - t0 < 1.5:
             b.measure()
@@ -115,7 +116,8 @@ def test_firmware_timeout_fires_when_the_host_goes_quiet(emu):
         drive(b, Command(F=8.0, delta=0.0), 10)
         time.sleep(0.7)  # the host stops sending: only the firmware's timeout acts
         assert emu.has_timeout and emu.snapshot().mode is MotorMode.BRAKE
-        assert b.measure() is not None and b.values.status & 1
+        # the backend sees status bit 0 in the next GET_VALUES reply (replies are asynchronous)
+        assert wait_for(lambda: b.measure() is not None and b.values.status & 1, 1.0)
     finally:
         b.close()
 
@@ -136,6 +138,7 @@ def test_imu_yaw_and_yaw_rate(emu):
     b = VescBackend(config(emu.port_path))
     try:
         meas = drive(b, Command(F=8.0, delta=0.2), 40)
+        assert b.imu_present is True
         car = emu.snapshot()
         last = b.measure()
         assert last.psi > 0.2 and meas[-1].psi > meas[20].psi
@@ -146,10 +149,14 @@ def test_imu_yaw_and_yaw_rate(emu):
         b.close()
 
 
-def test_external_pose_without_imu():
+@pytest.mark.parametrize("use_imu", [False, True])
+def test_external_pose_without_imu(use_imu):
     with VescEmulator(CarParams(timeout_ms=0, has_imu=False)) as emu:
-        b = VescBackend(config(emu.port_path, use_imu=False))
+        b = VescBackend(config(emu.port_path, use_imu=use_imu))
         try:
+            for _ in range(12):  # with use_imu the zero readings mark the IMU absent
+                b.measure()
+            assert b.imu_present is False and b.imu is None
             b.set_external_pose(1.0, 2.0, 0.3, 0.05)
             meas = b.measure()
             assert (meas.X, meas.Y, meas.psi, meas.r) == (1.0, 2.0, 0.3, 0.05)
@@ -199,7 +206,7 @@ def test_restart_on_the_same_path_reconnects_disarmed(tmp_path):
     b = VescBackend(config(link))
     try:
         drive(b, Command(F=5.0, delta=0.0), 5)
-        assert b.armed() and not b.reconnected()
+        assert b.armed() and not b.reconnected(), (b.transport.losses, b.transport.connections, b.faulted())
         emu1.close()
         assert wait_for(lambda: b.faulted() is not None, 2.0)
         with VescEmulator(prm, link_path=link) as emu2:

@@ -117,7 +117,8 @@ def test_fw_version_unknown_and_malformed_commands():
     assert fw.handle(bytes([200, 1, 2]), 0.0) == [] and fw.stats.unknown == 1
     assert fw.handle(bytes([6, 1]), 0.0) == [] and fw.stats.malformed == 1
     no_imu = VescFirmware(CarParams(has_imu=False))
-    assert no_imu.handle(p.encode_command(p.GetImuData()), 0.0) == []
+    (zeros,) = send(no_imu, p.GetImuData(), 0.0)
+    assert zeros.acc_z == 0.0 and zeros.yaw == 0.0 and zeros.q0 == 1.0
 
 
 def test_cli_serves_a_pty_and_stops_on_sigterm():

@@ -4,7 +4,9 @@
 Per period:
 
 - ``measure()`` returns the latest state decoded from COMM_GET_VALUES (speed
-  from ERPM) and COMM_GET_IMU_DATA (yaw, yaw rate) and sends the next
+  from ERPM) and COMM_GET_IMU_DATA (yaw, yaw rate; an IMU that reads zero
+  acceleration ten times is taken as absent and no longer asked, and pose then
+  comes from ``set_external_pose``) and sends the next
   requests; it waits up to ``wait_reply_s`` for their replies, so the state is
   at most one round trip old (about 0.2 ms over a pty, ~1 ms over USB).
 - ``apply(cmd, fresh)`` maps F_c and delta_c (:mod:`.mapping`) and sends the
@@ -40,6 +42,10 @@ from wavedrive.common.signals import Command, Measurement
 from . import mapping as m
 from . import protocol as p
 from .transport import SerialTransport
+
+
+#: IMU replies (or unanswered requests) after which a silent IMU counts as absent
+IMU_PROBE = 10
 
 
 @dataclass(slots=True)
@@ -87,6 +93,11 @@ class VescBackend:
         self._dr_xy = [0.0, 0.0]
         self._dr_t: float | None = None
         self._last_meas = Measurement()
+        self._imu_replies = 0
+        self._imu_requests = 0
+        #: None until known; False after IMU_PROBE replies with zero acceleration
+        #: (a VESC without an IMU answers with zeros) or requests without a reply
+        self.imu_present: bool | None = None if self.cfg.use_imu else False
         self.transport = transport or SerialTransport(
             self.cfg.port, self.cfg.baud, on_payload=self._on_payload, clock=clock,
             read_timeout_s=self.cfg.read_timeout_s, stale_frame_s=self.cfg.stale_frame_s,
@@ -112,7 +123,13 @@ class VescBackend:
                     self._values = reply
                 case p.ImuData():
                     self.stats.imu += 1
-                    self._imu = reply
+                    self._imu_replies += 1
+                    accel = (reply.acc_x, reply.acc_y, reply.acc_z)
+                    if any(a not in (None, 0.0) for a in accel):
+                        self.imu_present = True
+                        self._imu = reply
+                    elif self.imu_present is None and self._imu_replies >= IMU_PROBE:
+                        self.imu_present = False
                 case p.FwVersion():
                     self.stats.fw_version += 1
                     self.fw_version = reply
@@ -152,9 +169,14 @@ class VescBackend:
         now = self._clock()
         with self._lock:
             seq = self._reply_seq
-        want = 1 + (1 if self.cfg.use_imu else 0)
+        ask_imu = self.imu_present is not False
+        if ask_imu and self.imu_present is None:
+            self._imu_requests += 1
+            if self._imu_requests > IMU_PROBE and self._imu_replies == 0:
+                self.imu_present = ask_imu = False
+        want = 2 if ask_imu else 1
         sent = self._send(p.GetValues())
-        if self.cfg.use_imu:
+        if ask_imu:
             sent = self._send(p.GetImuData(p.IMU_MASK_YAW)) and sent
         with self._lock:
             if sent and self._first_unanswered_t is None:

@@ -30,7 +30,8 @@ resetting command came for ``timeout_ms`` the timeout thread applies
 ``timeout_brake_current`` and sets status bit 0 until the next resetting
 command (timeout.c). The servo keeps its last position on timeout. The servo
 output is clamped to 0..1 (driver/pwm_servo.c). Unknown commands are ignored,
-as the firmware does, and counted.
+as the firmware does, and counted. Without an IMU, COMM_GET_IMU_DATA still gets
+a reply of zeros with the identity quaternion, as from a VESC with no IMU fitted.
 """
 
 from __future__ import annotations
@@ -293,7 +294,8 @@ class VescFirmware:
                 return [p.encode_values(msgspec.structs.replace(v, mask=m), selective=True)]
             case p.GetImuData(mask=m):
                 if not self.params.has_imu:
-                    return []
+                    # the firmware answers anyway: zero readings, identity attitude
+                    return [p.encode_imu_data(p.ImuData(m, q0=1.0))]
                 return [p.encode_imu_data(self.imu(m))]
         if p.PacketId(payload[0]) in p.TIMEOUT_RESETTING:
             self.last_reset = now

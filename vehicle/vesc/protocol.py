@@ -324,8 +324,8 @@ class GetValues(msgspec.Struct, frozen=True):
     mask: int | None = None
 
 
-#: bit 2 (yaw), bit 8 (gyro z), bit 3 and 4 (acc x, y)
-IMU_MASK_YAW = (1 << 2) | (1 << 8) | (1 << 3) | (1 << 4)
+#: yaw (bit 2), acc x, y, z (bits 3-5), gyro z (bit 8)
+IMU_MASK_YAW = (1 << 2) | (1 << 3) | (1 << 4) | (1 << 5) | (1 << 8)
 IMU_MASK_ALL = 0xFFFF
 
 

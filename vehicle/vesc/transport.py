@@ -64,11 +64,13 @@ class SerialTransport:
         self._thread: threading.Thread | None = None
         #: successful opens of the port
         self.connections = 0
-        #: ports lost (read/write failures)
+        #: ports lost (read/write failures), and why (the most recent ones)
         self.losses = 0
+        self.loss_reasons: list[str] = []
         self.bytes_in = 0
         self.bytes_out = 0
         self.callback_errors = 0
+        self.write_timeouts = 0
 
     # ----------------------------------------------------------- lifecycle
     def start(self, wait_s: float = 1.0) -> bool:
@@ -113,7 +115,12 @@ class SerialTransport:
                 return False
             try:
                 n = ser.write(data)
-                ser.flush()
+            except serial.SerialTimeoutException:
+                # The other end is not draining the line (or this thread was
+                # descheduled past the timeout). Not a lost port: count it; a
+                # silent VESC shows up as the backend's reply timeout.
+                self.write_timeouts += 1
+                return False
             except (serial.SerialException, OSError) as exc:
                 self._mark_broken(f"write to {self.port} failed: {exc}")
                 return False
@@ -198,6 +205,7 @@ class SerialTransport:
 
     def _lose(self, reason: str) -> None:
         self.losses += 1
+        self.loss_reasons.append(reason)
         with self._state_lock:
             self._fault = reason
             self._lost_reason = reason
