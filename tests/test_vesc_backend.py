@@ -24,6 +24,12 @@ def config(port: str, **kw) -> VescConfig:
     return VescConfig(**base)
 
 
+def backend(port: str, **kw) -> VescBackend:
+    # measure() waits for its replies up to 50 ms here (5 ms by default) so a
+    # loaded test machine does not hand the assertions a reply one period old
+    return VescBackend(config(port, **kw), wait_reply_s=0.05)
+
+
 def drive(backend: VescBackend, cmd: Command, periods: int, fresh: bool = True) -> list:
     out = []
     for _ in range(periods):
@@ -49,7 +55,7 @@ def emu():
 
 
 def test_backend_satisfies_the_seam(emu):
-    b = VescBackend(config(emu.port_path))
+    b = backend(emu.port_path)
     try:
         assert isinstance(b, ActuatorBackend) and isinstance(b, Rearmable)
         assert wait_for(lambda: b.fw_version is not None)
@@ -59,7 +65,7 @@ def test_backend_satisfies_the_seam(emu):
 
 
 def test_commanded_current_accelerates_and_measured_speed_rises(emu):
-    b = VescBackend(config(emu.port_path))
+    b = backend(emu.port_path)
     try:
         assert b.faulted() is None
         meas = drive(b, Command(F=8.0, delta=0.0), 30)
@@ -79,7 +85,7 @@ def test_commanded_current_accelerates_and_measured_speed_rises(emu):
 
 
 def test_no_alive_without_fresh_commands(emu):
-    b = VescBackend(config(emu.port_path))
+    b = backend(emu.port_path)
     try:
         drive(b, Command(F=2.0, delta=0.0), 10, fresh=False)
         assert b.stats.alive_sent == 0 and "Alive" not in emu.firmware.stats.commands
@@ -88,7 +94,7 @@ def test_no_alive_without_fresh_commands(emu):
 
 
 def test_safe_stop_brakes_then_releases_and_centres_the_servo(emu):
-    b = VescBackend(config(emu.port_path))
+    b = backend(emu.port_path)
     try:
         drive(b, Command(F=10.0, delta=0.25), 25)
         car = emu.snapshot()
@@ -111,7 +117,7 @@ def test_safe_stop_brakes_then_releases_and_centres_the_servo(emu):
 
 
 def test_firmware_timeout_fires_when_the_host_goes_quiet(emu):
-    b = VescBackend(config(emu.port_path))
+    b = backend(emu.port_path)
     try:
         drive(b, Command(F=8.0, delta=0.0), 10)
         time.sleep(0.7)  # the host stops sending: only the firmware's timeout acts
@@ -123,7 +129,7 @@ def test_firmware_timeout_fires_when_the_host_goes_quiet(emu):
 
 
 def test_non_finite_command_never_reaches_the_wire(emu):
-    b = VescBackend(config(emu.port_path))
+    b = backend(emu.port_path)
     try:
         drive(b, Command(F=math.nan, delta=math.inf), 3)
         assert b.mapping_stats.force_nonfinite == 3 and b.mapping_stats.steering_nonfinite == 3
@@ -135,15 +141,17 @@ def test_non_finite_command_never_reaches_the_wire(emu):
 
 
 def test_imu_yaw_and_yaw_rate(emu):
-    b = VescBackend(config(emu.port_path))
+    b = backend(emu.port_path)
     try:
         meas = drive(b, Command(F=8.0, delta=0.2), 40)
         assert b.imu_present is True
-        car = emu.snapshot()
+        before = emu.snapshot()
         last = b.measure()
+        after = emu.snapshot()
         assert last.psi > 0.2 and meas[-1].psi > meas[20].psi
-        assert last.psi == pytest.approx(car.psi, abs=0.05)
-        assert last.r == pytest.approx(car.r, abs=0.1)
+        # the reply was made between the two snapshots
+        assert before.psi - 1e-3 <= last.psi <= after.psi + 1e-3
+        assert last.r == pytest.approx(after.r, abs=0.1)
         assert last.delta == pytest.approx(0.2, abs=2e-3)
     finally:
         b.close()
@@ -152,11 +160,11 @@ def test_imu_yaw_and_yaw_rate(emu):
 @pytest.mark.parametrize("use_imu", [False, True])
 def test_external_pose_without_imu(use_imu):
     with VescEmulator(CarParams(timeout_ms=0, has_imu=False)) as emu:
-        b = VescBackend(config(emu.port_path, use_imu=use_imu))
+        b = backend(emu.port_path, use_imu=use_imu)
         try:
-            for _ in range(12):  # with use_imu the zero readings mark the IMU absent
-                b.measure()
-            assert b.imu_present is False and b.imu is None
+            # with use_imu, ten zero readings mark the IMU absent
+            assert wait_for(lambda: b.measure() is not None and b.imu_present is False, 2.0)
+            assert b.imu is None
             b.set_external_pose(1.0, 2.0, 0.3, 0.05)
             meas = b.measure()
             assert (meas.X, meas.Y, meas.psi, meas.r) == (1.0, 2.0, 0.3, 0.05)
@@ -168,7 +176,7 @@ def test_external_pose_without_imu(use_imu):
 
 
 def test_closing_the_pty_faults_the_backend(emu):
-    b = VescBackend(config(emu.port_path))
+    b = backend(emu.port_path)
     try:
         drive(b, Command(F=5.0, delta=0.0), 5)
         assert b.faulted() is None
@@ -203,7 +211,7 @@ def test_restart_on_the_same_path_reconnects_disarmed(tmp_path):
     link = str(tmp_path / "vesc")
     prm = CarParams(timeout_ms=500)
     emu1 = VescEmulator(prm, link_path=link).start()
-    b = VescBackend(config(link))
+    b = backend(link)
     try:
         drive(b, Command(F=5.0, delta=0.0), 5)
         assert b.armed() and not b.reconnected(), (b.transport.losses, b.transport.connections, b.faulted())
