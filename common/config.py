@@ -184,8 +184,8 @@ class OperatorConfig(_Section):
     speed_kmh: Annotated[float, Meta(ge=0, le=300)] = 60.0
     headless: bool = False
     preset: Literal["full", "scale"] = "full"
-    window_width: Annotated[int, Meta(ge=64, le=8192)] = 960
-    window_height: Annotated[int, Meta(ge=64, le=8192)] = 600
+    window_width: Annotated[int, Meta(ge=64, le=8192)] = 640
+    window_height: Annotated[int, Meta(ge=64, le=8192)] = 480
     max_force_n: Annotated[float, Meta(ge=0, le=1e6)] = 0.0
     max_brake_n: Annotated[float, Meta(ge=0, le=1e6)] = 0.0
     rate_hz: Annotated[float, Meta(gt=0, le=1000)] = 50.0

@@ -62,7 +62,7 @@ class Display:
         rgb = np.ascontiguousarray(bgr[:, :, ::-1])
         surf = pg.image.frombuffer(rgb.tobytes(), (rgb.shape[1], rgb.shape[0]), "RGB")
         if surf.get_size() != self.size:
-            surf = pg.transform.smoothscale(surf, self.size)
+            surf = pg.transform.scale(surf, self.size)
         self._frame_surface = surf
 
     def show(self, hud: Hud) -> None:
