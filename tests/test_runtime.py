@@ -105,7 +105,15 @@ def test_malformed_payloads_on_every_subscribed_key_are_counted_and_survived(tmp
 
     def attack(eps):
         with bus_mod.ZenohBus(config.NetworkConfig(connect=eps)) as b:
-            time.sleep(2.0)  # both ends up and driving
+            # Wait until both ends are up and driving (their subscriptions are declared).
+            seen_state, seen_input = bus_mod.Latest(), bus_mod.Latest()
+            b.subscribe(k.sub(keys.STATE), seen_state)
+            b.subscribe(k.sub(keys.INPUT), seen_input)
+            deadline = time.monotonic() + 20
+            while (seen_state.arrived < 10 or seen_input.arrived < 10) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert seen_state.arrived >= 10 and seen_input.arrived >= 10
+            time.sleep(0.3)
             for _ in range(3):
                 for key in vehicle_keys + operator_keys:
                     for payload in JUNK:
