@@ -55,14 +55,17 @@ def run(args: argparse.Namespace) -> int:
 
     sc = S.longitudinal(60.0)
     simulate(S.longitudinal(60.0, duration=5.0))  # warm-up (imports, caches)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     simulate(sc, record=False)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.thread_time() - c0
     us = controller_step_samples("rbfn", args.steps)
     res = {
         "realtime_factor": sc.duration / wall,
+        # the same run per CPU second of this thread: what the figure would be on an idle machine
+        "realtime_factor_cpu": sc.duration / cpu,
         "sim_seconds": sc.duration,
         "wall_seconds": wall,
+        "cpu_seconds": cpu,
         "rbfn_step_us_median": float(np.median(us)),
         "rbfn_step_us_p99": float(np.percentile(us, 99)),
         "targets": {"realtime_factor_min": 500.0, "rbfn_step_us_median_max": 15.0},
@@ -71,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(res))
     else:
-        print(f"simulator: {res['realtime_factor']:.0f}x real time ({sc.duration:.0f} s simulated in {wall:.3f} s; target >= 500x)")
+        print(f"simulator: {res['realtime_factor']:.0f}x real time ({sc.duration:.0f} s simulated in {wall:.3f} s wall, "
+              f"{cpu:.3f} s CPU = {res['realtime_factor_cpu']:.0f}x per CPU second; target >= 500x)")
         print(f"RBFN step (longitudinal + lateral): median {res['rbfn_step_us_median']:.1f} us, p99 {res['rbfn_step_us_p99']:.1f} us (target median < 15 us)")
     return 0
