@@ -29,6 +29,7 @@ import msgspec
 from msgspec import Meta
 
 from wavedrive.common import keys as keys_mod
+from wavedrive.vehicle.vesc.mapping import VescConfig  # msgspec-only module: a cheap import
 
 
 class ConfigError(ValueError):
@@ -94,7 +95,9 @@ class NetworkConfig(_Section):
 class VehicleConfig(_Section):
     """The vehicle process.
 
-    ``backend``: ``sim`` (the 3-DOF plant in real time) or ``vesc``.
+    ``backend``: ``sim`` (the 3-DOF plant in real time), ``vesc`` (a VESC on
+    the ``[vesc]`` section's serial port) or ``vesc-emulator`` (the VESC
+    backend against an emulated VESC on a pty, in this process).
     ``preset``: vehicle parameter preset ``full`` or ``scale``.
     ``rate_hz``: control rate (the paper's 20 ms period is 50 Hz).
     ``link_timeout_s``: forward-wave age after which the vehicle brakes to a
@@ -109,7 +112,7 @@ class VehicleConfig(_Section):
     ``state_rate_hz``: state telemetry rate (at most ``rate_hz``).
     """
 
-    backend: Literal["sim", "vesc"] = "sim"
+    backend: Literal["sim", "vesc", "vesc-emulator"] = "sim"
     preset: Literal["full", "scale"] = "full"
     rate_hz: Annotated[float, Meta(gt=0, le=1000)] = 50.0
     link_timeout_s: Annotated[float, Meta(gt=0, le=60)] = 0.5
@@ -204,6 +207,8 @@ class Config(_Section):
     controller: ControllerConfig = ControllerConfig()
     camera: CameraConfig = CameraConfig()
     operator: OperatorConfig = OperatorConfig()
+    #: the VESC backend: serial port, drivetrain, steering map (vehicle/vesc/mapping.py)
+    vesc: VescConfig = VescConfig()
 
     def keys(self) -> keys_mod.Keys:
         """The publish/subscribe keys this configuration selects."""

@@ -1,12 +1,16 @@
 """`wavedrive demo`: a simulated vehicle and an operator on this machine, over Zenoh.
 
-Starts ``wavedrive vehicle`` (sim backend, synthetic camera) and ``wavedrive
+Starts ``wavedrive vehicle`` (sim backend by default, synthetic camera) and ``wavedrive
 operator`` as separate processes (fresh interpreters: no fork with an open
 session), connected peer-to-peer on loopback with multicast scouting off.
 With a display: a window, and a joystick if one is plugged in, else the
 keyboard. Without one (or with ``--headless``): the scripted driver drives the
 lane change. A live status line goes to stderr; at the end a summary (or with
 ``--json`` one JSON object on stdout). Ctrl-C stops both children cleanly.
+
+``--backend vesc-emulator`` drives an emulated VESC over a pty (the VESC
+backend's real bytes, a scale-car model behind them); ``--backend vesc
+--serial PORT`` drives whatever answers on PORT (a real car on blocks).
 
 Delay injection (issue 5): ``--delay SPEC`` puts ``wavedrive netem`` between
 the two ends, once that command exists: both ends then publish under
@@ -41,8 +45,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S seconds of driving (0: until Ctrl-C; headless default 20)")
     p.add_argument("--json", action="store_true", help="print one JSON object with the results")
     p.add_argument("--scenario", default="lateral", help="scenario (lateral: a lane change; longitudinal)")
-    p.add_argument("--speed", type=float, default=60.0, metavar="KMH", help="scenario speed [km/h]")
-    p.add_argument("--preset", choices=("full", "scale"), default="full")
+    p.add_argument("--speed", type=float, default=None, metavar="KMH",
+                   help="scenario speed [km/h] (default 60; 7.2 with a VESC backend)")
+    p.add_argument("--preset", choices=("full", "scale"), default=None,
+                   help="vehicle parameters (default full; scale with a VESC backend)")
+    p.add_argument("--backend", choices=("sim", "vesc", "vesc-emulator"), default="sim",
+                   help="the vehicle's actuator backend: the simulated plant, a VESC on --serial, or an emulated VESC on a pty")
+    p.add_argument("--serial", metavar="PORT", help="--backend vesc: the VESC's serial device")
     p.add_argument("--controller", default="rbfn", help="tracking controller on the vehicle")
     p.add_argument("--driver", choices=("auto", "joystick", "keyboard", "scripted"), default="auto")
     p.add_argument("--delay", metavar="SPEC", help="put netem between the ends with this delay model (e.g. gev, const:100); needs `wavedrive netem`")
@@ -98,6 +107,14 @@ def _net_config_file(tmp: str, via_netem: bool) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    vesc = args.backend != "sim"
+    if args.backend == "vesc" and not args.serial:
+        print("wavedrive demo: --backend vesc needs --serial PORT", file=sys.stderr)
+        return 2
+    if args.preset is None:
+        args.preset = "scale" if vesc else "full"
+    if args.speed is None:
+        args.speed = 7.2 if vesc else 60.0
     headless = args.headless or not have_display()
     driver = choose_driver(args.driver, headless)
     if headless and driver == "keyboard":
@@ -130,10 +147,12 @@ def run(args: argparse.Namespace) -> int:
         veh_summary = os.path.join(tmp, "vehicle.json")
         op_summary = os.path.join(tmp, "operator.json")
         vehicle = [*py, "vehicle", "--config", veh_cfg, "--vehicle-id", args.vehicle_id, "--listen", ep,
-                   "--backend", "sim", "--preset", args.preset, "--controller", args.controller,
+                   "--backend", args.backend, "--preset", args.preset, "--controller", args.controller,
                    "--scenario", args.scenario, "--speed", str(args.speed), "--summary", veh_summary]
         if args.no_camera:
             vehicle.append("--no-camera")
+        if args.serial:
+            vehicle += ["--serial", args.serial]
         operator = [*py, "operator", "--config", cfg_path, "--vehicle-id", args.vehicle_id, "--connect", ep,
                     "--driver", driver, "--scenario", args.scenario, "--speed", str(args.speed),
                     "--preset", args.preset, "--summary", op_summary]

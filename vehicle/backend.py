@@ -145,13 +145,12 @@ class Rearmable(Protocol):
 
 
 def make_backend(name: str, params, **kwargs) -> ActuatorBackend:
-    """``sim`` or ``vesc`` (the latter from `wavedrive.vehicle.vesc`, when installed)."""
+    """``sim``, ``vesc`` (a VESC on a serial port) or ``vesc-emulator`` (the VESC
+    backend driving an emulated VESC on a pty in this process)."""
     if name == "sim":
         return SimBackend(params, **kwargs)
-    if name == "vesc":
-        try:
-            from wavedrive.vehicle import vesc  # type: ignore[attr-defined]
-        except ImportError as e:
-            raise ValueError(f"backend 'vesc' is not available in this build ({e})") from None
-        return vesc.make_backend(params, **kwargs)
-    raise ValueError(f"unknown backend {name!r}; expected 'sim' or 'vesc'")
+    if name in ("vesc", "vesc-emulator"):
+        from wavedrive.vehicle import vesc
+
+        return vesc.make_backend(params, emulator=name == "vesc-emulator", **kwargs)
+    raise ValueError(f"unknown backend {name!r}; expected 'sim', 'vesc' or 'vesc-emulator'")

@@ -298,7 +298,8 @@ def _clean(x: float) -> float:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     config.add_common_arguments(p)
-    p.add_argument("--backend", choices=("sim", "vesc"), help="actuator backend (overrides vehicle.backend)")
+    p.add_argument("--backend", choices=("sim", "vesc", "vesc-emulator"), help="actuator backend (overrides vehicle.backend)")
+    p.add_argument("--serial", metavar="PORT", help="vesc backend: the VESC's serial device (overrides vesc.port)")
     p.add_argument("--preset", choices=("full", "scale"), help="vehicle parameters (overrides vehicle.preset)")
     p.add_argument("--controller", metavar="NAME", help="tracking controller (overrides controller.name)")
     p.add_argument("--scenario", metavar="NAME", help="scenario: its road for the synthetic camera, its start and disturbances for the sim plant (overrides vehicle.scenario)")
@@ -312,9 +313,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def config_from_args(args: argparse.Namespace) -> config.Config:
     cfg = config.from_args(args)
-    patch: dict = {"vehicle": {}, "camera": {}, "controller": {}}
+    patch: dict = {"vehicle": {}, "camera": {}, "controller": {}, "vesc": {}}
     if args.backend:
         patch["vehicle"]["backend"] = args.backend
+    if args.serial:
+        patch["vesc"]["port"] = args.serial
     if args.preset:
         patch["vehicle"]["preset"] = args.preset
     if args.scenario:
@@ -392,6 +395,8 @@ def main(cfg: config.Config, *, duration_s: float = 0.0, summary_path: str | Non
             kwargs["state"] = (0.0, 0.0, 0.0, float(v0), 0.0, 0.0, 0.0)
         kwargs["paused"] = scenario is not None and cfg.vehicle.scenario_plant
         kwargs["clock"] = clock
+    elif cfg.vehicle.backend in ("vesc", "vesc-emulator"):
+        kwargs["cfg"] = cfg.vesc
     backend = make_backend(cfg.vehicle.backend, params, **kwargs)
     core = make_core(cfg, params)
     period_ns = int(round(1e9 / cfg.vehicle.rate_hz))

@@ -150,11 +150,13 @@ class VescBackend:
         return ok
 
     # -------------------------------------------------------------- seam
-    def apply(self, cmd: Command, fresh: bool) -> None:
+    def apply(self, cmd: Command, fresh: bool) -> Command:
+        """Send F_c, delta_c; return what went to the VESC as a Command (force
+        back through the mapping after limits, steering from the clipped servo)."""
         self._poll_reconnect()
         if not self._armed or self.transport.fault() is not None:
             self._send_safe(brake=False)
-            return
+            return Command(F=0.0, delta=0.0)
         self._stop_since = None
         motor = m.force_to_command(self.cfg, cmd.F, self.mapping_stats)
         self._servo = m.steering_to_servo(self.cfg, cmd.delta, self.mapping_stats)
@@ -163,6 +165,17 @@ class VescBackend:
         if fresh:
             if self._send(p.Alive()):
                 self.stats.alive_sent += 1
+        return Command(F=self._applied_force(motor), delta=m.servo_to_steering(self.cfg, self._servo))
+
+    def _applied_force(self, motor: p.SetCurrent | p.SetCurrentBrake | p.SetDuty) -> float:
+        match motor:
+            case p.SetCurrent(current=a):
+                return a * self.cfg.newton_per_amp
+            case p.SetCurrentBrake(current=a):
+                return -a * self.cfg.newton_per_amp
+            case p.SetDuty(duty=d):
+                return d * self.cfg.duty_force_n
+        return 0.0
 
     def measure(self) -> Measurement:
         self._poll_reconnect()
@@ -279,6 +292,11 @@ class VescBackend:
         """Allow drive commands again after a reconnect."""
         self._armed = True
 
+    def release(self) -> None:
+        """The vehicle's re-arm: leave the safe stop and allow drive commands."""
+        self._armed = True
+        self._stop_since = None
+
     def armed(self) -> bool:
         return self._armed
 
@@ -289,3 +307,34 @@ class VescBackend:
     @property
     def imu(self) -> p.ImuData | None:
         return self._imu
+
+
+class EmulatedVescBackend(VescBackend):
+    """A :class:`VescBackend` driving a :class:`~.emulator.VescEmulator` it owns
+    (``--backend vesc-emulator``): the same bytes over a real pty, no car.
+    The emulator's firmware timeout is ``emulator_timeout_ms``; ``cfg.port`` is ignored."""
+
+    def __init__(self, cfg: m.VescConfig | None = None, *, emulator_timeout_ms: int = 300,
+                 emulator_brake_current_a: float = 5.0, **kwargs) -> None:
+        import msgspec
+
+        from .emulator import CarParams, VescEmulator
+
+        cfg = cfg or m.VescConfig()
+        self.emulator = VescEmulator(CarParams(
+            timeout_ms=emulator_timeout_ms, timeout_brake_current_a=emulator_brake_current_a,
+            speed_to_erpm_gain=cfg.speed_to_erpm_gain,
+            steering_angle_to_servo_gain=cfg.steering_angle_to_servo_gain,
+            steering_angle_to_servo_offset=cfg.steering_angle_to_servo_offset,
+        )).start()
+        try:
+            super().__init__(msgspec.structs.replace(cfg, port=self.emulator.port_path), **kwargs)
+        except BaseException:
+            self.emulator.close()
+            raise
+
+    def close(self) -> None:
+        try:
+            super().close()
+        finally:
+            self.emulator.close()
