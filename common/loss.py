@@ -23,7 +23,7 @@ p / (p + r), mean burst length 1 / r packets, mean loss
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -104,6 +104,15 @@ class GilbertElliottLoss:
 
 
 LossModel = NoLoss | BernoulliLoss | GilbertElliottLoss
+
+
+def new_loss(model: "str | LossModel") -> LossModel:
+    """A fresh model (its own chain state, starting good) from a spec or a model's parameters."""
+    if isinstance(model, str):
+        return parse_loss(model)
+    if isinstance(model, GilbertElliottLoss):
+        return GilbertElliottLoss(model.p, model.r, model.k, model.h)
+    return replace(model)
 
 
 def _prob(spec: str, name: str, text: str) -> float:

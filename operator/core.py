@@ -19,7 +19,7 @@ HUD and the driver.
 from __future__ import annotations
 
 from wavedrive.common.params import VehicleParams
-from wavedrive.common.wave import WaveChannel
+from wavedrive.common.passivity import PassivityConfig, make_channel
 
 
 def default_impedances(params: VehicleParams) -> tuple[float, float]:
@@ -43,10 +43,13 @@ class OperatorCore:
 
     __slots__ = ("ch1", "ch2")
 
-    def __init__(self, params: VehicleParams, k: tuple[float, float] | None = None, dt: float = 0.02) -> None:
+    def __init__(self, params: VehicleParams, k: tuple[float, float] | None = None, dt: float = 0.02,
+                 passivity: PassivityConfig | None = None) -> None:
+        """``passivity``: None for the plain channels, else the strategy that keeps them passive
+        (:mod:`wavedrive.common.passivity`; the channels then keep the energy counters)."""
         k1, k2 = k or default_impedances(params)
-        self.ch1 = WaveChannel(k1, dt)
-        self.ch2 = WaveChannel(k2, dt)
+        self.ch1 = make_channel(k1, dt, passivity)
+        self.ch2 = make_channel(k2, dt, passivity)
 
     def step(self, x_l: tuple[float, float], w_l: tuple[float, float]) -> tuple[tuple[float, float], tuple[float, float]]:
         """(x_l, w_l) -> (u_l, y_l) for the pair of channels."""

@@ -15,7 +15,7 @@ from typing import Any, Callable
 
 from wavedrive.common.params import VehicleParams
 from wavedrive.common.signals import Command, Measurement, Reference
-from wavedrive.common.wave import WaveChannel
+from wavedrive.common.passivity import PassivityConfig, make_channel
 from wavedrive.operator.core import default_impedances
 from wavedrive.vehicle.controllers import make
 from wavedrive.vehicle.trajectory import Trajectory
@@ -38,12 +38,13 @@ class VehicleCore:
 
     def __init__(self, params: VehicleParams, controller_name: str = "rbfn", dt: float = 0.02,
                  k: tuple[float, float] | None = None, timer: Callable[[], int] | None = None,
-                 controller_options: dict | None = None) -> None:
+                 controller_options: dict | None = None, passivity: PassivityConfig | None = None) -> None:
         self.p = params
         self.dt = dt
         k1, k2 = k or default_impedances(params)
-        self.ch1 = WaveChannel(k1, dt)
-        self.ch2 = WaveChannel(k2, dt)
+        # passivity None: plain channels; else the strategy's follower sides (common/passivity.py).
+        self.ch1 = make_channel(k1, dt, passivity)
+        self.ch2 = make_channel(k2, dt, passivity)
         self.traj = Trajectory(params)
         self.controller = make(controller_name, params, dt, **(controller_options or {}))
         self.state = self.controller.init_state()

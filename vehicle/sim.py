@@ -32,9 +32,11 @@ from typing import Any
 import numpy as np
 
 from wavedrive.common.delay import DelayModel, parse_delay
+from wavedrive.common.loss import LossModel, NoLoss, new_loss
 from wavedrive.common.metrics import (LATERAL_BAND_M, SPEED_BAND_KMH, max_dev, max_dev_after_entry,
                                       percentile, settling_time)
 from wavedrive.common.params import VehicleParams, preset
+from wavedrive.common.passivity import ZERO_REPORT, BalanceMonitor, PassivityConfig, config, receive, report
 from wavedrive.common.plant import Plant
 from wavedrive.common.scenario import Scenario
 from wavedrive.common.signals import Command, Measurement
@@ -50,12 +52,15 @@ class DelayLine:
 
     ``send(t, value)`` schedules a sample to arrive at t + delay; ``receive(t)``
     returns the newest sample (by sequence) that has arrived by t, or the previous
-    one if nothing newer came (a late, older sample is dropped).
+    one if nothing newer came (a late, older sample is dropped). With a ``loss``
+    model (common/loss.py, its own generator) a sent sample may never arrive; the
+    delay is drawn either way, so loss does not shift the delay sequence.
     """
 
-    __slots__ = ("model", "rng", "heap", "seq", "best", "value", "delays", "dropped")
+    __slots__ = ("model", "rng", "heap", "seq", "best", "value", "delays", "dropped", "loss", "loss_rng", "lost")
 
-    def __init__(self, model: DelayModel, rng: np.random.Generator, initial: Any) -> None:
+    def __init__(self, model: DelayModel, rng: np.random.Generator, initial: Any,
+                 loss: LossModel | None = None, loss_rng: np.random.Generator | None = None) -> None:
         self.model, self.rng = model, rng
         self.heap: list = []
         self.seq = 0
@@ -63,11 +68,17 @@ class DelayLine:
         self.value = initial
         self.delays: list[float] = []
         self.dropped = 0
+        self.loss = None if loss is None or isinstance(loss, NoLoss) else loss
+        self.loss_rng = loss_rng
+        self.lost = 0
 
     def send(self, t: float, value: Any) -> None:
         d = self.model.sample(self.rng)
         self.delays.append(d)
-        heapq.heappush(self.heap, (t + d, self.seq, value))
+        if self.loss is not None and self.loss.lost(self.loss_rng):
+            self.lost += 1
+        else:
+            heapq.heappush(self.heap, (t + d, self.seq, value))
         self.seq += 1
 
     def receive(self, t: float) -> Any:
@@ -97,8 +108,14 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
              delay: str | DelayModel = "gev", delay_back: str | DelayModel | None = None,
              seed: int = 0, dt: float = DT, driver_gains: DriverGains | None = None,
              controller_options: dict | None = None, direct: bool = False,
-             record: bool = True) -> SimResult:
+             record: bool = True, loss: str | LossModel = "none", loss_back: str | LossModel | None = None,
+             passivity: str | PassivityConfig = "none") -> SimResult:
     """Run one scenario in closed loop and compute its metrics.
+
+    ``loss``/``loss_back``: loss specs (common/loss.py) for the forward and backward
+    wave messages (``loss_back`` None: the same model, its own chain and draws).
+    ``passivity``: strategy name or :class:`PassivityConfig` (common/passivity.py);
+    each wave message carries its sender's energy counters.
 
     ``direct=True`` is direct teleoperation: the operator's commands go straight to
     the actuators (F_c = F_l, δ_c = δ_l, delayed by T1), no wave channel, no tracking
@@ -112,12 +129,17 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
         back_model = parse_delay(delay_back) if isinstance(delay_back, str) else delay_back
     ss = np.random.SeedSequence(seed)
     r_fwd, r_back, r_view = (np.random.default_rng(s) for s in ss.spawn(3))
+    r_lf, r_lb = (np.random.default_rng(s) for s in ss.spawn(2))  # after the delay streams: loss leaves them unchanged
+    fwd_loss, back_loss = new_loss(loss), new_loss(loss if loss_back is None else loss_back)
+    pcfg = config(passivity) if isinstance(passivity, str) else passivity
     view_model = back_model
 
     plant = Plant.at_speed(p, scenario.v0)
     meas0 = plant.measurement()
-    op = OperatorCore(p, dt=dt)
-    veh = VehicleCore(p, controller, dt, timer=time.perf_counter_ns, controller_options=controller_options)
+    op = OperatorCore(p, dt=dt, passivity=pcfg)
+    veh = VehicleCore(p, controller, dt, timer=time.perf_counter_ns, controller_options=controller_options,
+                      passivity=pcfg)
+    bal1, bal2 = BalanceMonitor(op.ch1, veh.ch1), BalanceMonitor(op.ch2, veh.ch2)
     veh.reset(meas0)
     if driver_gains is None:
         driver_gains = gains_for_delay((fwd_model.median_ms() + back_model.median_ms()) / 1000.0)
@@ -125,13 +147,14 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
     y0 = (meas0.vx, meas0.r)
     w0 = op.steady_waves(y0)
     u0 = veh.steady_u(meas0)
-    fwd = DelayLine(fwd_model, r_fwd, (0.0, 0.0) if direct else u0)
-    back = DelayLine(back_model, r_back, w0)
+    # Wave messages carry (waves, the sender's energy report); direct mode sends raw commands.
+    fwd = DelayLine(fwd_model, r_fwd, (0.0, 0.0) if direct else (u0, ZERO_REPORT), fwd_loss, r_lf)
+    back = DelayLine(back_model, r_back, (w0, ZERO_REPORT), back_loss, r_lb)
     view = DelayLine(view_model, r_view, meas0)
 
     n = int(round(scenario.duration / dt))
     cols = ("v", "vd", "X", "Y", "psi", "Xd", "Yd", "F", "delta", "e1", "e2", "e3", "tE_us",
-            "v_l", "energy", "F_l", "dd_l")
+            "v_l", "energy", "F_l", "dd_l", "energy1", "energy2")
     tr = {c: np.empty(n) for c in cols} if record else {}
     tE = np.empty(n)
     y_l = y0
@@ -143,7 +166,7 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
     for k in range(n):
         t = k * dt
         # 1-2. operator
-        w_l = back.receive(t)
+        w_l, rep_b = back.receive(t)
         seen = view.receive(t)
         meas = plant.measurement()
         if direct:
@@ -154,24 +177,27 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
             cmd = Command(F_l, dd_direct)
             us = 0.0
             y_l = (seen.vx, seen.r)
-            back.send(t, (0.0, 0.0))
+            back.send(t, ((0.0, 0.0), ZERO_REPORT))
         else:
+            receive(op.ch1, op.ch2, rep_b)
             x_l, u_l, y_l = driver.step_wave(t, op, w_l, seen, y_l[0])
-            fwd.send(t, u_l)
+            fwd.send(t, (u_l, report(op.ch1, op.ch2)))
             # 3. vehicle
-            u_f = fwd.receive(t)
+            u_f, rep_f = fwd.receive(t)
+            receive(veh.ch1, veh.ch2, rep_f)
             out = veh.step(u_f, meas)
             us = out.controller_us
             if us * 1000.0 <= period_ns:
                 cmd = out.cmd
             else:
                 overruns += 1  # zero-order hold on overrun: keep the previous command
-            back.send(t, out.w_f)
+            back.send(t, (out.w_f, report(veh.ch1, veh.ch2)))
         view.send(t, meas)
         tE[k] = us
         # 4. plant
         F_app, d_app = plant.step(cmd, scenario.env(t), dt)
-        stored = op.ch1.E_in + op.ch2.E_in - veh.ch1.E_out - veh.ch2.E_out
+        s1, s2 = bal1.update(), bal2.update()
+        stored = s1 + s2
         if stored < energy_min:
             energy_min = stored
         if record:
@@ -187,6 +213,7 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
             tr["tE_us"][k] = us
             tr["v_l"][k] = y_l[0]
             tr["energy"][k] = stored
+            tr["energy1"][k], tr["energy2"][k] = s1, s2
             tr["F_l"][k], tr["dd_l"][k] = x_l
     t_arr = np.arange(n) * dt
     res = SimResult(scenario, "direct" if direct else controller, seed, t_arr, tr)
@@ -199,6 +226,15 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
         "delay_fwd_ms_p50": percentile(fwd.delays, 50) * 1000.0,
         "delay_back_ms_p50": percentile(back.delays, 50) * 1000.0,
         "late_dropped": fwd.dropped + back.dropped,
+        "passivity": pcfg.strategy,
+        "energy_min_J": min(bal1.minimum, bal2.minimum),
+        "energy_min_J_ch": [bal1.minimum, bal2.minimum],
+        "passivity_violations": bal1.violations + bal2.violations,
+        "passivity_corrections": op.ch1.corrections + op.ch2.corrections + veh.ch1.corrections + veh.ch2.corrections,
+        "passivity_dissipated_J": op.ch1.dissipated + op.ch2.dissipated + veh.ch1.dissipated + veh.ch2.dissipated,
+        "loss": fwd_loss.spec(),
+        "loss_back": back_loss.spec(),
+        "lost": fwd.lost + back.lost,
         "seed": seed,
         "controller": res.controller,
         "preset": p.name,
