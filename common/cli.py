@@ -23,7 +23,9 @@ COMMANDS: dict[str, tuple[object, str]] = {
         "benchmarks (print what they measure)",
     ),
     "experiment": (
-        {},
+        {
+            "passivity": ("wavedrive.vehicle.experiment_passivity", "wave-channel passivity under jitter and loss: none vs each strategy"),
+        },
         "paper experiments and studies",
     ),
 }

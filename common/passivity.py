@@ -349,24 +349,35 @@ def receive(ch1: MonitoredChannel, ch2: MonitoredChannel, rep: EnergyReport) -> 
 
 
 class BalanceMonitor:
-    """The channel's true balance S = leader.E_in - follower.E_out [J] over a run (a simulator's global view).
+    """The channel's true balance S = S0 + leader.E_in - follower.E_out [J] over a run (a simulator's global view).
 
-    ``update()`` once per period; ``minimum`` is the lowest S seen (0 at the
-    start), ``violations`` the periods with S below -tol, where tol scales with
+    S0 is the channel's initial storage: a simulated link starts with steady
+    waves in flight, which each receiver uses until the first real sample
+    arrives; :meth:`credit` adds the energy of those initial samples as they are
+    used (the storage the channel held at t = 0). With it, a constant delay
+    gives S(t) = the wave energy in flight >= 0 exactly, as equ:wvpassivity says.
+
+    ``update()`` once per period; ``minimum`` is the lowest S seen over the
+    periods (inf before the first), ``violations`` the periods with S below -tol, where tol scales with
     the energy that has passed (floating-point rounding of the running sums).
     """
 
-    __slots__ = ("leader", "follower", "minimum", "violations", "rtol")
+    __slots__ = ("leader", "follower", "minimum", "violations", "rtol", "initial")
 
     def __init__(self, leader: WaveChannel, follower: WaveChannel, rtol: float = 1e-9) -> None:
         self.leader, self.follower = leader, follower
-        self.minimum = 0.0
+        self.minimum = math.inf
         self.violations = 0
         self.rtol = rtol
+        self.initial = 0.0
+
+    def credit(self, energy: float) -> None:
+        """Add ``energy`` [J] of initial waves a receiver used (part of S0)."""
+        self.initial += energy
 
     def update(self) -> float:
         ld, fl = self.leader, self.follower
-        s = ld.E_in - fl.E_out
+        s = self.initial + ld.E_in - fl.E_out
         if s < self.minimum:
             self.minimum = s
         if s < 0.0:

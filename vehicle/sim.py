@@ -196,8 +196,11 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
         tE[k] = us
         # 4. plant
         F_app, d_app = plant.step(cmd, scenario.env(t), dt)
+        if fwd.best < 0 or back.best < 0:  # initial waves still in use: the channels' initial storage
+            for bal, u, w in ((bal1, u0[0], w0[0]), (bal2, u0[1], w0[1])):
+                bal.credit(0.5 * dt * ((u * u if fwd.best < 0 else 0.0) + (w * w if back.best < 0 else 0.0)))
         s1, s2 = bal1.update(), bal2.update()
-        stored = s1 + s2
+        stored = s1 + s2 - bal1.initial - bal2.initial  # from t = 0, without the initial storage
         if stored < energy_min:
             energy_min = stored
         if record:
@@ -213,7 +216,7 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
             tr["tE_us"][k] = us
             tr["v_l"][k] = y_l[0]
             tr["energy"][k] = stored
-            tr["energy1"][k], tr["energy2"][k] = s1, s2
+            tr["energy1"][k], tr["energy2"][k] = s1, s2  # with the initial storage
             tr["F_l"][k], tr["dd_l"][k] = x_l
     t_arr = np.arange(n) * dt
     res = SimResult(scenario, "direct" if direct else controller, seed, t_arr, tr)

@@ -8,6 +8,8 @@ import math
 import sys
 
 from wavedrive.common.delay import DelaySpecError, parse_delay
+from wavedrive.common.loss import LossSpecError, parse_loss
+from wavedrive.common.passivity import STRATEGIES
 
 SCENARIOS = ("longitudinal", "lateral")
 
@@ -20,6 +22,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--delay", default="gev", metavar="SPEC",
                    help="forward delay: const:MS | gev | gev:xi=..,mu=..,sigma=.. (ms) | uniform:LO,HI | trace:FILE (default gev, median 60 ms)")
     p.add_argument("--delay-back", default=None, metavar="SPEC", help="backward delay (default: same model as --delay, drawn independently)")
+    p.add_argument("--loss", default="none", metavar="SPEC",
+                   help="forward wave-message loss: none | bernoulli:P | ge:p=..,r=..[,k=..][,h=..] (probabilities, 0.05 or 5%%; default none)")
+    p.add_argument("--loss-back", default=None, metavar="SPEC", help="backward wave-message loss (default: same model as --loss, drawn independently)")
+    p.add_argument("--passivity", choices=STRATEGIES, default="none",
+                   help="how the wave channels stay passive under varying delay and loss (default none)")
     p.add_argument("--no-disturbance", action="store_true", help="no slope/wind/bank step")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="simulated seconds (default: the scenario's)")
     p.add_argument("--seed", type=int, default=0)
@@ -41,7 +48,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         fwd = parse_delay(args.delay)
         back = parse_delay(args.delay_back) if args.delay_back else parse_delay(args.delay)
-    except DelaySpecError as e:
+        loss = parse_loss(args.loss)
+        loss_back = parse_loss(args.loss_back) if args.loss_back else parse_loss(args.loss)
+    except (DelaySpecError, LossSpecError) as e:
         print(f"wavedrive sim: {e}", file=sys.stderr)
         return 2
     if args.controller not in names() and args.controller != "direct":
@@ -56,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     sc = S.build(args.scenario, args.speed, **kw)
     res = simulate(sc, controller=args.controller if args.controller != "direct" else "rbfn",
                    params=preset(args.preset), delay=fwd, delay_back=back, seed=args.seed,
-                   direct=args.controller == "direct")
+                   direct=args.controller == "direct", loss=loss, loss_back=loss_back, passivity=args.passivity)
     m = {k: _clean(v) for k, v in res.metrics.items()}
     m["scenario"] = args.scenario
     m["delay"] = fwd.spec()
@@ -77,4 +86,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"  controller step t_E: median {m['tE_ms'] * 1000:.1f} us, p99 {m['tE_p99_ms'] * 1000:.1f} us; overruns {m['overruns']}")
     print(f"  realized delay p50: forward {m['delay_fwd_ms_p50']:.1f} ms, backward {m['delay_back_ms_p50']:.1f} ms; "
           f"wave channel energy min {m['wave_energy_min_J']:.1f} J")
+    print(f"  loss {m['loss']} / {m['loss_back']} ({m['lost']} lost); passivity {m['passivity']}: "
+          f"channel energy min {m['energy_min_J']:.1f} J, {m['passivity_violations']} violations, "
+          f"{m['passivity_corrections']} corrections dissipating {m['passivity_dissipated_J']:.1f} J")
     return 0
