@@ -241,7 +241,7 @@ class TdpaChannel(MonitoredChannel):
         y_l = self._sk2 * (u_l - w_l)
         dt = self.dt
         p_out = -x_l * y_l
-        if dt and p_out * dt > self.available:
+        if dt and p_out > 0.0 and p_out * dt > self.available:
             a = max(self.available, 0.0)
             scale = a / (p_out * dt)
             self.corrections += 1
@@ -254,7 +254,7 @@ class TdpaChannel(MonitoredChannel):
         w_f = u_f - self._s2overk * y_f
         dt = self.dt
         p_out = x_f * y_f
-        if dt and p_out * dt > self.available:
+        if dt and p_out > 0.0 and p_out * dt > self.available:
             a = max(self.available, 0.0)
             scale = a / (p_out * dt)
             self.corrections += 1
@@ -296,9 +296,10 @@ class WaveHoldChannel(MonitoredChannel):
         y_l = self._sk2 * (u_l - w_l)
         dt = self.dt
         p_out = -x_l * y_l
-        if dt and p_out * dt > self.available:
+        if dt and p_out > 0.0 and p_out * dt > self.available:
             a = max(self.available, 0.0)
-            lam = min(max((a / dt + self.k * x_l * x_l) / (s2k * x_l * w_l), 0.0), 1.0)
+            den = s2k * x_l * w_l  # > 0 whenever p_out > 0
+            lam = min(max((a / dt + self.k * x_l * x_l) / den, 0.0), 1.0) if den > 0.0 else 0.0
             self.corrections += 1
             self.dissipated += p_out * dt - a
             w_l *= lam
@@ -311,9 +312,10 @@ class WaveHoldChannel(MonitoredChannel):
         x_f = (s2k * u_f - y_f) / k
         dt = self.dt
         p_out = x_f * y_f
-        if dt and p_out * dt > self.available:
+        if dt and p_out > 0.0 and p_out * dt > self.available:
             a = max(self.available, 0.0)
-            lam = min(max((k * a / dt + y_f * y_f) / (s2k * u_f * y_f), 0.0), 1.0)
+            den = s2k * u_f * y_f  # > 0 whenever p_out > 0
+            lam = min(max((k * a / dt + y_f * y_f) / den, 0.0), 1.0) if den > 0.0 else 0.0
             self.corrections += 1
             self.dissipated += p_out * dt - a
             u_f *= lam
