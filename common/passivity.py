@@ -26,8 +26,10 @@ equ:wvpassivity integrated from t = 0 with the channel at rest, P = 0)::
 sent minus the wave energy used by the receivers. It is >= 0 for constant
 delays; S < 0 means the channel created energy.
 
-Every message carries its sender's (e_in, e_out) for each channel (the wire
-fields, see :meth:`MonitoredChannel.report`). A receiver keeps the largest
+Every message carries its sender's (e_in, e_out, wave_sent) for each channel
+(the wire fields, see :meth:`MonitoredChannel.report`; wave_sent = ½Σ(sent
+wave)² dt lets the receiver see how much wave energy its holds used beyond what
+was sent, :attr:`MonitoredChannel.created`). A receiver keeps the largest
 values it has seen (counters only grow; an old message cannot lower them).
 The rule both strategies enforce, at each receiver, is::
 
@@ -116,12 +118,18 @@ class MonitoredChannel(WaveChannel):
     wave_sent, wave_used [J]: ½Σ(sent wave)² dt and ½Σ(received wave as used)² dt;
         in a simulator, leader.wave_sent - follower.wave_used is the forward
         energy in flight (negative: the follower used more than was sent).
-    remote_in, remote_out [J]: the other side's counters, as last reported.
+    remote_in, remote_out, remote_sent [J]: the other side's e_in, e_out and
+        wave_sent, as last reported (with the newest sample received).
+    created [J] (property): wave_used - remote_sent, the wave energy this
+        receiver used beyond what the sender had sent up to the newest sample:
+        repeated (held) samples minus skipped, late or lost ones. Under a constant
+        delay it stays at the energy of the initial waves used before the first
+        sample arrived; when it grows past that, the holds created energy.
     corrections: samples where the strategy cut the port's output;
     dissipated [J]: energy the strategy removed.
     """
 
-    __slots__ = ("e_in", "e_out", "wave_sent", "wave_used", "remote_in", "remote_out",
+    __slots__ = ("e_in", "e_out", "wave_sent", "wave_used", "remote_in", "remote_out", "remote_sent",
                  "corrections", "dissipated", "margin")
     strategy = "none"
 
@@ -132,28 +140,34 @@ class MonitoredChannel(WaveChannel):
         self.margin = float(margin_J)
         self.e_in = self.e_out = 0.0
         self.wave_sent = self.wave_used = 0.0
-        self.remote_in = self.remote_out = 0.0
+        self.remote_in = self.remote_out = self.remote_sent = 0.0
         self.corrections = 0
         self.dissipated = 0.0
 
     # --- the wire ----------------------------------------------------------------
-    def report(self) -> tuple[float, float]:
-        """(e_in, e_out) [J] of this side: the fields its next message carries for this channel."""
-        return self.e_in, self.e_out
+    def report(self) -> tuple[float, float, float]:
+        """(e_in, e_out, wave_sent) [J] of this side: the fields its next message carries for this channel.
 
-    def receive(self, e_in: float, e_out: float) -> bool:
-        """Take the other side's reported counters; False (and no change) if they are not finite and >= 0.
+        Call it after this period's transform, so the message's wave sample is
+        included in wave_sent (and its port energy in e_in/e_out).
+        """
+        return self.e_in, self.e_out, self.wave_sent
+
+    def receive(self, e_in: float, e_out: float, wave_sent: float = 0.0) -> bool:
+        """Take the other side's reported counters; False (and no change) unless all are finite and >= 0.
 
         Counters only grow, so the largest value seen is kept: a reordered old
         message cannot lower them.
         """
-        if not (isinstance(e_in, (int, float)) and isinstance(e_out, (int, float))
-                and math.isfinite(e_in) and math.isfinite(e_out) and e_in >= 0.0 and e_out >= 0.0):
-            return False
+        for v in (e_in, e_out, wave_sent):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0.0):
+                return False
         if e_in > self.remote_in:
             self.remote_in = float(e_in)
         if e_out > self.remote_out:
             self.remote_out = float(e_out)
+        if wave_sent > self.remote_sent:
+            self.remote_sent = float(wave_sent)
         return True
 
     # --- the observer ------------------------------------------------------------
@@ -167,10 +181,15 @@ class MonitoredChannel(WaveChannel):
         """The channel's balance [J] as this side sees it (own counters now, the other side's as reported)."""
         return self.remote_in - self.remote_out + self.e_in - self.e_out
 
+    @property
+    def created(self) -> float:
+        """Wave energy [J] used beyond what the sender had sent up to the newest sample received."""
+        return self.wave_used - self.remote_sent
+
     def reset_energy(self) -> None:
         super().reset_energy()
         self.e_in = self.e_out = self.wave_sent = self.wave_used = 0.0
-        self.remote_in = self.remote_out = 0.0
+        self.remote_in = self.remote_out = self.remote_sent = 0.0
         self.corrections = 0
         self.dissipated = 0.0
 
@@ -335,14 +354,14 @@ def make_channel(k: float, dt: float, cfg: PassivityConfig | None) -> WaveChanne
 
 
 # --- both channels of one side: what a message carries ------------------------------
-EnergyReport = tuple[tuple[float, float], tuple[float, float]]
-"""((e_in, e_out) of channel 1, (e_in, e_out) of channel 2) [J]."""
+EnergyReport = tuple[tuple[float, float, float], tuple[float, float, float]]
+"""((e_in, e_out, wave_sent) of channel 1, the same of channel 2) [J]."""
 
-ZERO_REPORT: EnergyReport = ((0.0, 0.0), (0.0, 0.0))
+ZERO_REPORT: EnergyReport = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
 
 
 def report(ch1: MonitoredChannel, ch2: MonitoredChannel) -> EnergyReport:
-    return (ch1.e_in, ch1.e_out), (ch2.e_in, ch2.e_out)
+    return (ch1.e_in, ch1.e_out, ch1.wave_sent), (ch2.e_in, ch2.e_out, ch2.wave_sent)
 
 
 def receive(ch1: MonitoredChannel, ch2: MonitoredChannel, rep: EnergyReport) -> None:
@@ -362,9 +381,15 @@ class BalanceMonitor:
     ``update()`` once per period; ``minimum`` is the lowest S seen over the
     periods (inf before the first), ``violations`` the periods with S below -tol, where tol scales with
     the energy that has passed (floating-point rounding of the running sums).
+
+    ``created_max`` [J]: the peak over the run of the energy the channel had
+    created net of what it discarded, both receivers' :attr:`~MonitoredChannel.created`
+    minus the initial storage: S = (waves in flight) - created, so S < 0 needs
+    more created energy than the channel holds in flight. 0 for a constant
+    delay; < 0 when the channel only dissipated (skipped, lost samples).
     """
 
-    __slots__ = ("leader", "follower", "minimum", "violations", "rtol", "initial")
+    __slots__ = ("leader", "follower", "minimum", "violations", "rtol", "initial", "created_max", "_mon")
 
     def __init__(self, leader: WaveChannel, follower: WaveChannel, rtol: float = 1e-9) -> None:
         self.leader, self.follower = leader, follower
@@ -372,6 +397,8 @@ class BalanceMonitor:
         self.violations = 0
         self.rtol = rtol
         self.initial = 0.0
+        self.created_max = -math.inf
+        self._mon = isinstance(leader, MonitoredChannel) and isinstance(follower, MonitoredChannel)
 
     def credit(self, energy: float) -> None:
         """Add ``energy`` [J] of initial waves a receiver used (part of S0)."""
@@ -382,8 +409,12 @@ class BalanceMonitor:
         s = self.initial + ld.E_in - fl.E_out
         if s < self.minimum:
             self.minimum = s
+        if self._mon:
+            c = ld.wave_used - ld.remote_sent + fl.wave_used - fl.remote_sent - self.initial
+            if c > self.created_max:
+                self.created_max = c
         if s < 0.0:
-            gross = (ld.e_in + ld.e_out + fl.e_in + fl.e_out) if isinstance(ld, MonitoredChannel) \
+            gross = (ld.e_in + ld.e_out + fl.e_in + fl.e_out) if self._mon \
                 else abs(ld.E_in) + abs(fl.E_out)
             if s < -self.rtol * gross - 1e-12:
                 self.violations += 1

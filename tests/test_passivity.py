@@ -103,6 +103,8 @@ def test_constant_delay_plain_channel_stores_exactly_the_waves_in_flight():
     assert S[-1] == pytest.approx(in_flight, rel=1e-9, abs=1e-12)
     # 3 forward (60 ms) and 2 backward (40 ms) samples in flight at the end.
     assert in_flight > 0.0
+    # Each receiver used exactly the wave energy the sender reported up to the newest sample.
+    assert foll.created == pytest.approx(0.0, abs=1e-12) and lead.created == pytest.approx(0.0, abs=1e-12)
 
 
 @settings(max_examples=150, deadline=None)
@@ -181,7 +183,9 @@ def test_receive_keeps_the_largest_valid_report():
     assert (ch.remote_in, ch.remote_out) == (5.0, 1.0)
     for bad in (math.nan, math.inf, -1.0, "7"):
         assert not ch.receive(bad, 0.0)
-    assert (ch.remote_in, ch.remote_out) == (5.0, 1.0)
+        assert not ch.receive(9.0, 0.0, bad)
+    assert (ch.remote_in, ch.remote_out, ch.remote_sent) == (5.0, 1.0, 0.0)
+    assert ch.receive(*ch.report()) and len(ch.report()) == 3
 
 
 def test_passivity_config():

@@ -32,7 +32,14 @@ def test_loss_creates_energy_in_the_plain_steering_channel_and_strategies_stop_i
         assert m["l2_m"] < 0.2  # still tracks the lane after the disturbance
 
 
-def test_strategy_none_and_no_loss_keep_the_previous_trajectories():
+def test_strategy_none_and_no_loss_keep_the_previous_trajectories(monkeypatch):
+    import itertools
+
+    import wavedrive.vehicle.sim as sim
+
+    # A virtual step timer (1 µs per read): no overrun hold on a loaded machine.
+    ticks = itertools.count(0, 1000)
+    monkeypatch.setattr(sim.time, "perf_counter_ns", lambda: next(ticks))
     sc = S.build("longitudinal", 60.0, duration=8.0)
     a = simulate(sc, seed=3)
     b = simulate(sc, seed=3, loss="none", passivity="none")

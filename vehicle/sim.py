@@ -233,6 +233,7 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
         "energy_min_J": min(bal1.minimum, bal2.minimum),
         "energy_min_J_ch": [bal1.minimum, bal2.minimum],
         "passivity_violations": bal1.violations + bal2.violations,
+        "energy_created_J_ch": [bal1.created_max, bal2.created_max],
         "passivity_corrections": op.ch1.corrections + op.ch2.corrections + veh.ch1.corrections + veh.ch2.corrections,
         "passivity_dissipated_J": op.ch1.dissipated + op.ch2.dissipated + veh.ch1.dissipated + veh.ch2.dissipated,
         "loss": fwd_loss.spec(),
