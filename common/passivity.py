@@ -159,9 +159,11 @@ class MonitoredChannel(WaveChannel):
         Counters only grow, so the largest value seen is kept: a reordered old
         message cannot lower them.
         """
-        for v in (e_in, e_out, wave_sent):
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0.0):
+        try:  # NaN fails every comparison; a non-number raises TypeError
+            if not (0.0 <= e_in < math.inf and 0.0 <= e_out < math.inf and 0.0 <= wave_sent < math.inf):
                 return False
+        except TypeError:
+            return False
         if e_in > self.remote_in:
             self.remote_in = float(e_in)
         if e_out > self.remote_out:

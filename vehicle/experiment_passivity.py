@@ -13,7 +13,7 @@ corrections and dissipated energy, and the scenario's tracking metrics.
 
 Writes to DIR: ``results.json`` (every run), ``passivity.md`` (the table),
 ``energy_<scenario>.png`` (S(t) per channel under the extreme link, every
-strategy) and ``tracking_<scenario>.png`` (the tracking error under bursty
+strategy, and a zoom on S < 0) and ``tracking_<scenario>.png`` (the tracking error under bursty
 loss). Runs use a spawn pool on every core.
 """
 
@@ -47,7 +47,7 @@ TRACKING_PLOT_CONDITION = "GE bursty"
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="directory for the table, plots and results.json")
-    p.add_argument("--seeds", type=int, default=2, help="seeds per cell (default 2)")
+    p.add_argument("--seeds", type=int, default=3, help="seeds per cell (default 3)")
     p.add_argument("--speed", type=float, default=60.0, metavar="KMH", help="target speed (default 60)")
     p.add_argument("--workers", type=int, default=0, help="processes (default: every core)")
     p.add_argument("--strategies", default=",".join(STRATEGIES), help=f"comma-separated (default {','.join(STRATEGIES)})")
@@ -168,10 +168,16 @@ def plots(results: list[dict], out: Path) -> list[Path]:
                 t = r["traces"]["t"]
                 axes[0].plot(t, r["traces"]["energy1"], label=r["strategy"], lw=1)
                 axes[1].plot(t, r["traces"]["energy2"], label=r["strategy"], lw=1)
-                axes[2].plot(t, r["traces"]["energy_t0"], label=r["strategy"], lw=1)
+                axes[2].plot(t, r["traces"]["energy2"], label=r["strategy"], lw=1)
+            lows = [min(min(r["traces"]["energy1"]), min(r["traces"]["energy2"])) for r in runs]
+            low = min(lows + [0.0])
+            if low < 0.0:  # zoom on the violations
+                axes[2].set_ylim(4.0 * low, -6.0 * low)
+            else:
+                axes[2].set_ylim(-1e-6, max(1e-6, 0.05 * max(max(r["traces"]["energy2"]) for r in runs)))
             axes[0].set_ylabel("S ch1 (F, v) [J]")
             axes[1].set_ylabel("S ch2 (δ̇, r) [J]")
-            axes[2].set_ylabel("balance from t=0\nwithout S0 [J]")
+            axes[2].set_ylabel("S ch2 near 0 [J]")
             for ax in axes:
                 ax.axhline(0.0, color="k", lw=0.5)
                 ax.legend(loc="upper right", fontsize=8)

@@ -162,6 +162,7 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
     overruns = 0
     dd_direct = 0.0
     energy_min = 0.0
+    rep_seen_f = rep_seen_b = None
     period_ns = dt * 1e9
     for k in range(n):
         t = k * dt
@@ -179,12 +180,16 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
             y_l = (seen.vx, seen.r)
             back.send(t, ((0.0, 0.0), ZERO_REPORT))
         else:
-            receive(op.ch1, op.ch2, rep_b)
+            if rep_b is not rep_seen_b:  # a new backward message: take its energy counters
+                receive(op.ch1, op.ch2, rep_b)
+                rep_seen_b = rep_b
             x_l, u_l, y_l = driver.step_wave(t, op, w_l, seen, y_l[0])
             fwd.send(t, (u_l, report(op.ch1, op.ch2)))
             # 3. vehicle
             u_f, rep_f = fwd.receive(t)
-            receive(veh.ch1, veh.ch2, rep_f)
+            if rep_f is not rep_seen_f:
+                receive(veh.ch1, veh.ch2, rep_f)
+                rep_seen_f = rep_f
             out = veh.step(u_f, meas)
             us = out.controller_us
             if us * 1000.0 <= period_ns:
@@ -235,6 +240,8 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
         "passivity_violations": bal1.violations + bal2.violations,
         "energy_created_J_ch": [bal1.created_max, bal2.created_max],
         "passivity_corrections": op.ch1.corrections + op.ch2.corrections + veh.ch1.corrections + veh.ch2.corrections,
+        "passivity_corrections_leader_follower": [op.ch1.corrections + op.ch2.corrections,
+                                                  veh.ch1.corrections + veh.ch2.corrections],
         "passivity_dissipated_J": op.ch1.dissipated + op.ch2.dissipated + veh.ch1.dissipated + veh.ch2.dissipated,
         "loss": fwd_loss.spec(),
         "loss_back": back_loss.spec(),
