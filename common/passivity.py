@@ -366,9 +366,15 @@ def report(ch1: MonitoredChannel, ch2: MonitoredChannel) -> EnergyReport:
     return (ch1.e_in, ch1.e_out, ch1.wave_sent), (ch2.e_in, ch2.e_out, ch2.wave_sent)
 
 
-def receive(ch1: MonitoredChannel, ch2: MonitoredChannel, rep: EnergyReport) -> None:
-    ch1.receive(*rep[0])
-    ch2.receive(*rep[1])
+def receive(ch1: MonitoredChannel, ch2: MonitoredChannel, rep: EnergyReport) -> bool:
+    """Take both channels' counters from a message; False if its shape or values are invalid (nothing taken then)."""
+    try:
+        (a1, b1, c1), (a2, b2, c2) = rep
+    except (TypeError, ValueError):
+        return False
+    ok1 = ch1.receive(a1, b1, c1)
+    ok2 = ch2.receive(a2, b2, c2)
+    return ok1 and ok2
 
 
 class BalanceMonitor:

@@ -19,7 +19,7 @@ HUD and the driver.
 from __future__ import annotations
 
 from wavedrive.common.params import VehicleParams
-from wavedrive.common.passivity import PassivityConfig, make_channel
+from wavedrive.common.passivity import ZERO_REPORT, MonitoredChannel, PassivityConfig, make_channel, receive, report
 
 
 def default_impedances(params: VehicleParams) -> tuple[float, float]:
@@ -56,6 +56,15 @@ class OperatorCore:
         u1, y1 = self.ch1.leader(x_l[0], w_l[0])
         u2, y2 = self.ch2.leader(x_l[1], w_l[1])
         return (u1, u2), (y1, y2)
+
+    def energy_report(self):
+        """This side's energy counters for the next forward message (:func:`wavedrive.common.passivity.report`)."""
+        return report(self.ch1, self.ch2) if isinstance(self.ch1, MonitoredChannel) else ZERO_REPORT
+
+    def take_energy(self, rep) -> None:
+        """The vehicle's counters from a backward message (ignored for plain channels; invalid values are dropped)."""
+        if isinstance(self.ch1, MonitoredChannel):
+            receive(self.ch1, self.ch2, rep)
 
     def steady_waves(self, y: tuple[float, float]) -> tuple[float, float]:
         """The backward waves w a follower at rest output sends for outputs y and zero command."""

@@ -205,3 +205,25 @@ def test_passivity_config():
     ch = make_channel(1.0, 0.02, config("tdpa", margin_J=0.5))
     ch.receive(2.0, 0.0)
     assert ch.available == pytest.approx(1.5)
+
+
+def test_cores_exchange_energy_reports():
+    from wavedrive.common.params import preset
+    from wavedrive.operator.core import OperatorCore
+    from wavedrive.vehicle.core import VehicleCore
+
+    p = preset("full")
+    op = OperatorCore(p, passivity=config("tdpa"))
+    veh = VehicleCore(p, "rbfn", passivity=config("tdpa"))
+    (u1, u2), _ = op.step((800.0, 0.0), (0.0, 0.0))
+    rep = op.energy_report()
+    assert rep[0][0] > 0.0 and len(rep[0]) == 3  # the operator put energy into channel 1
+    veh.take_energy(rep)
+    assert veh.ch1.remote_in == rep[0][0]
+    veh.take_energy(((math.nan, 0.0, 0.0), (0.0, 0.0, 0.0)))  # a malformed report changes nothing
+    veh.take_energy("garbage")
+    assert veh.ch1.remote_in == rep[0][0]
+    # Plain channels: no counters, nothing to exchange.
+    plain = OperatorCore(p)
+    assert type(plain.ch1) is WaveChannel and plain.energy_report() == ZERO_REPORT
+    plain.take_energy(rep)

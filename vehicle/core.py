@@ -15,7 +15,7 @@ from typing import Any, Callable
 
 from wavedrive.common.params import VehicleParams
 from wavedrive.common.signals import Command, Measurement, Reference
-from wavedrive.common.passivity import PassivityConfig, make_channel
+from wavedrive.common.passivity import ZERO_REPORT, MonitoredChannel, PassivityConfig, make_channel, receive, report
 from wavedrive.operator.core import default_impedances
 from wavedrive.vehicle.controllers import make
 from wavedrive.vehicle.trajectory import Trajectory
@@ -56,6 +56,15 @@ class VehicleCore:
         self.traj.reset(meas)
         self.state = self.controller.init_state()
         self.last_cmd = Command()
+
+    def energy_report(self):
+        """This side's energy counters for the next backward message (:func:`wavedrive.common.passivity.report`)."""
+        return report(self.ch1, self.ch2) if isinstance(self.ch1, MonitoredChannel) else ZERO_REPORT
+
+    def take_energy(self, rep) -> None:
+        """The operator's counters from a forward message (ignored for plain channels; invalid values are dropped)."""
+        if isinstance(self.ch1, MonitoredChannel):
+            receive(self.ch1, self.ch2, rep)
 
     def steady_u(self, meas: Measurement) -> tuple[float, float]:
         """The forward waves a leader sends with zero command and matching outputs (used before any wave arrives)."""
