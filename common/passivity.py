@@ -47,7 +47,7 @@ excess when a sample would break the rule:
     2004): a passivity observer (the rule above) and an adaptive damper at the
     port that dissipates exactly the deficit. The follower port has impedance
     causality (speed in, force out): x_f' = x_f - α y_f; the leader port has
-    admittance causality (force in, speed out): y_l' = y_l - β x_l. The channel's
+    admittance causality (force in, speed out): y_l' = y_l + β x_l. The channel's
     waves are untouched.
 ``wave-hold``
     wave-domain handling (after Niemeyer & Slotine 2004, energy-limited wave
@@ -245,7 +245,7 @@ class TdpaChannel(MonitoredChannel):
     - follower (impedance causality, speed y_f in, force x_f out):
       x_f' = x_f - α y_f with α = D / (y_f² dt) [N s/m], i.e. x_f' = x_f · A/(P dt);
     - leader (admittance causality, force x_l in, speed y_l out):
-      y_l' = y_l - β x_l with β = D / (x_l² dt), i.e. y_l' = y_l · A/(P dt);
+      y_l' = y_l + β x_l with β = D / (x_l² dt), i.e. y_l' = y_l · A/(P dt);
 
     where P > 0 is the port's output power before the damper and A >= 0 the
     available energy. Because D <= P dt, the damped output lies between 0 and the

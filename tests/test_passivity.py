@@ -172,8 +172,15 @@ def test_corrections_scale_toward_zero_power():
     # With part of the energy available, exactly that part goes out.
     ch = TdpaChannel(2.0, 0.02)
     ch.receive(0.01, 0.0)
-    ch.follower(3.0, 1.0)  # wants 2.5 W * 0.02 s = 0.05 J, may use 0.01 J
+    x_f, _ = ch.follower(3.0, 1.0)  # wants 2.5 W * 0.02 s = 0.05 J, may use 0.01 J
     assert ch.e_out == pytest.approx(0.01) and ch.dissipated == pytest.approx(0.04)
+    # Ryu & Hannaford's damper form: x_f' = x_f - α y_f, α = D / (y_f² dt) = 0.04 / 0.02.
+    assert x_f == pytest.approx(2.5 - 2.0 * 1.0)
+    lead = TdpaChannel(2.0, 0.02)
+    lead.receive(0.02, 0.0)
+    _, y_l = lead.leader(1.0, 3.0)  # wants 4 W * 0.02 s = 0.08 J out, may use 0.02 J
+    # y_l' = y_l + β x_l, β = D / (x_l² dt) = 0.06 / 0.02.
+    assert y_l == pytest.approx(-4.0 + 3.0 * 1.0) and lead.e_out == pytest.approx(0.02)
 
 
 def test_receive_keeps_the_largest_valid_report():
