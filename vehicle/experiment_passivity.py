@@ -112,6 +112,9 @@ def summarize(results: list[dict]) -> list[dict]:
         }
         for k in track:
             row[k] = _mean([m.get(k) for m in ms])
+        for k in track[1::2]:  # the deviations: also the worst seed
+            vals = [m.get(k) for m in ms if m.get(k) is not None]
+            row[k + "_max"] = max(vals) if vals else None
         rows.append(row)
     return rows
 
@@ -135,7 +138,7 @@ def markdown(rows: list[dict], seeds: int, speed: float, elapsed: float) -> str:
              "viol: channel-periods with S < 0 (summed over runs); "
              "S_t0 min: the balance counted from t = 0 without the initial storage (the older wave_energy_min_J, both channels summed); "
              "corr / diss: the strategy's corrections per run and the energy it dissipated (J, mean); "
-             "tracking metrics are means over seeds (– : not settled in some run).", ""]
+             "tracking metrics are means over seeds, the deviations with the worst seed in parentheses (– : not settled in some run).", ""]
     for sc in SCENARIOS:
         h = ("h1 km/h", "h2 km/h") if sc == "longitudinal" else ("l1 m", "l2 m")
         k1, k2 = ("h1_kmh", "h2_kmh") if sc == "longitudinal" else ("l1_m", "l2_m")
@@ -147,7 +150,7 @@ def markdown(rows: list[dict], seeds: int, speed: float, elapsed: float) -> str:
                 continue
             lines.append(f"| {r['condition']} | {r['strategy']} | {_g(r['energy_min_ch1_J'])} | {_g(r['energy_min_ch2_J'])} | "
                          f"{r['violations']} | {_g(r['balance_t0_min_J'])} | {_f(r['corrections'], 0)} | {_f(r['dissipated_J'], 0)} | "
-                         f"{_f(r['lost'], 0)} | {_f(r['t1_s'])} | {_f(r[k1], 3)} | {_f(r['t2_s'])} | {_f(r[k2], 3)} |")
+                         f"{_f(r['lost'], 0)} | {_f(r['t1_s'])} | {_f(r[k1], 3)} ({_f(r[k1 + '_max'], 3)}) | {_f(r['t2_s'])} | {_f(r[k2], 3)} ({_f(r[k2 + '_max'], 3)}) |")
         lines.append("")
     lines.append(f"{len(rows)} cells, {sum(r['runs'] for r in rows)} runs in {elapsed:.0f} s.")
     return "\n".join(lines) + "\n"
@@ -233,7 +236,7 @@ def run(args: argparse.Namespace) -> int:
             results.append(r)
             m = r["metrics"]
             print(f"  [{i}/{len(jobs)}] {r['scenario']:<12} {r['condition']:<17} {r['strategy']:<9} seed {r['seed']}: "
-                  f"S_min {m['energy_min_J']:.1f} J, {m['passivity_violations']} violations, "
+                  f"S_min ch1 {m['energy_min_J_ch'][0]:.3g} J, ch2 {m['energy_min_J_ch'][1]:.3g}, {m['passivity_violations']} violations, "
                   f"{m['passivity_corrections']} corrections", flush=True)
     elapsed = time.monotonic() - t0
     order = {(sc, c, s): i for i, (sc, c, s) in enumerate((sc, c, s) for sc in SCENARIOS for c in CONDITIONS for s in strategies)}
