@@ -7,6 +7,13 @@ sequence number and hold it until a newer one comes. A held (repeated) sample
 and a skipped one do not cancel: whenever the wave changes, the channel can
 release energy it never received. This module measures that and prevents it.
 
+With latest-value delivery a receiver creates energy only by using a sample
+more than once (a hold: the delay grew, or packets were lost); a delay that
+only shrinks makes it skip samples, which dissipates. In the closed-loop
+simulator the created energy is small against the wave energy in flight on
+the (F, v) channel, but the (δ̇, r) channel holds little and goes below zero
+under loss (see ``wavedrive experiment passivity``).
+
 Energy bookkeeping (per channel, per side, from what that side actually
 computed). Port power P = x y [W = J/s] at the leader flows *into* the channel;
 at the follower it flows *out* of it. Each side splits its own port power into
@@ -23,8 +30,10 @@ equ:wvpassivity integrated from t = 0 with the channel at rest, P = 0)::
          = ½Σ u_l² dt - ½Σ u_f² dt + ½Σ w_f² dt - ½Σ w_l² dt
 
 (the second line because x y = (u² - w²)/2 at either port): the wave energy
-sent minus the wave energy used by the receivers. It is >= 0 for constant
-delays; S < 0 means the channel created energy.
+sent minus the wave energy used by the receivers. For constant delays it is
+the wave energy in flight, >= 0; S < 0 means the channel created energy. (A
+channel that starts with waves in flight adds that initial storage, see
+:class:`BalanceMonitor`.)
 
 Every message carries its sender's (e_in, e_out, wave_sent) for each channel
 (the wire fields, see :meth:`MonitoredChannel.report`; wave_sent = ½Σ(sent
@@ -57,6 +66,14 @@ excess when a sample would break the rule:
     received wave toward the zero wave, which is always safe (a zero wave makes
     the port a matched damper 1/k: P_f = -y_f²/k, P_l = k x_l²). The reduced wave
     goes back into the channel, so the reflection tells the other side.
+
+The rule bounds one scalar, so at a corrected sample both strategies give the
+port the same output (the one that lets out exactly the available energy A:
+x_f = A/(dt y_f), y_l = -A/(dt x_l)); they differ in the waves sent on. The
+wave-domain correction at the leader changes the forward wave by the whole
+reflected speed term (Δu_l ≈ v/√(2k), i.e. Δx_f ≈ -v/k at the follower, about
+-K_v v = -22 kN at 60 km/h on channel 1), and with both sides reflecting their
+corrections the two can excite each other; tdpa sends the undamped waves.
 
 References:
   J.-H. Ryu, B. Hannaford, "Time domain passivity control of haptic interfaces",
