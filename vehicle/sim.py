@@ -115,7 +115,11 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
     ``loss``/``loss_back``: loss specs (common/loss.py) for the forward and backward
     wave messages (``loss_back`` None: the same model, its own chain and draws).
     ``passivity``: strategy name or :class:`PassivityConfig` (common/passivity.py);
-    each wave message carries its sender's energy counters.
+    each wave message carries its sender's energy counters. Energy metrics [J]:
+    ``energy_min_J`` (``_ch`` per channel) the lowest balance S of a channel,
+    counting the waves in flight at t = 0 (:class:`BalanceMonitor`);
+    ``passivity_violations`` channel-periods with S < 0; ``wave_energy_min_J``
+    the sum over both channels counted from t = 0 without that initial storage.
 
     ``direct=True`` is direct teleoperation: the operator's commands go straight to
     the actuators (F_c = F_l, δ_c = δ_l, delayed by T1), no wave channel, no tracking
