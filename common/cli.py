@@ -23,7 +23,9 @@ COMMANDS: dict[str, tuple[object, str]] = {
         "benchmarks (print what they measure)",
     ),
     "experiment": (
-        {},
+        {
+            "tune": ("wavedrive.vehicle.tune_cli", "tune a baseline's gains (PID: Ziegler-Nichols + IAE grid search)"),
+        },
         "paper experiments and studies",
     ),
 }

@@ -68,6 +68,11 @@ def saturate(params: VehicleParams, F: float, delta: float) -> Command:
 # name -> "module:factory"; a factory takes (params, dt, **options) and returns a Controller.
 REGISTRY: dict[str, str] = {
     "rbfn": "wavedrive.vehicle.controllers.rbfn:RbfnController",
+    "pid": "wavedrive.vehicle.controllers.pid:PidController",
+    "lqr": "wavedrive.vehicle.controllers.lqr:LqrController",
+    "mpc": "wavedrive.vehicle.controllers.mpc:MpcController",
+    "nmpc": "wavedrive.vehicle.controllers.nmpc:NmpcController",
+    "nmpc-sqp": "wavedrive.vehicle.controllers.nmpc:NmpcSqpController",
 }
 
 

@@ -1,0 +1,218 @@
+"""Nonlinear MPC baseline: N = 10, control horizon 2, CasADi + IPOPT (or SQP + qrqp).
+
+Prediction model: the plant's own nonlinear single-track model (``common/plant.py``:
+longitudinal, lateral and yaw motion, Pacejka tyres per axle, rolling
+resistance and still-air drag, first-order steering actuator) with nominal
+parameters and without the unmodelled disturbances (no slope, wind or bank;
+the steering-rate limit is left out because it is not differentiable).
+State [X, Y, ψ, v_x, v_y, r, δ], inputs [F, δ_c], integrated by RK4 with 2
+substeps per prediction step T_p = 0.05 s (horizon 0.5 s, the linear MPC's).
+
+The desired trajectory is extrapolated over the horizon from the trajectory
+module's current reference at constant a_xd and δ_d (the kinematic bicycle of
+``vehicle/trajectory.py``). Cost: the LQR/MPC weights (Bryson, ``lqr.py``) on
+the tracking errors [e1, ė1, e2, ė2, e3, ė3] expressed in the desired frame at
+each predicted step, the input weights on F - F_ff and δ_c - δ_d, and the
+DARE terminal weight of the linear models at the final step, so that NMPC and
+MPC differ only in the prediction model. Control horizon 2: the moves u_0, u_1
+are free and u_k = u_1 for k >= 1; single shooting (4 decision variables, box
+bounds at the actuator limits).
+
+Solvers: ``nmpc`` is IPOPT (MUMPS, exact Hessian by CasADi's AD, warm-started
+from the previous solution and its bound multipliers, tol 1e-8, at most 30
+iterations); ``nmpc-sqp`` is CasADi's ``sqpmethod`` with the ``qrqp`` active-set
+QP solver (exact Hessian, at most 10 SQP iterations), warm-started the same
+way. Both solve the same problem; the tables report both.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from wavedrive.common.params import G, RHO_AIR, VehicleParams
+from wavedrive.common.plant import V_EPS
+from wavedrive.common.signals import Command, Measurement, Reference
+from wavedrive.vehicle.controllers.base import saturate, wrap
+from wavedrive.vehicle.controllers.lqr import LqrWeights, default_weights, dlqr
+from wavedrive.vehicle.controllers.models import lateral_dt, longitudinal_dt, nominal_resistance
+
+
+def _model(ca, p: VehicleParams):
+    """The nominal continuous dynamics f(x, u) as a CasADi SX function (plant.derivative without env)."""
+    x = ca.SX.sym("x", 7)
+    u = ca.SX.sym("u", 2)
+    _, _, psi, vx, vy, r, delta = (x[i] for i in range(7))
+    F, dc = u[0], u[1]
+    Df, Dr = p.mu * p.Fz_f, p.mu * p.Fz_r
+    Bf, Br = p.C_af / (p.pac_C * Df), p.C_ar / (p.pac_C * Dr)
+    C, E = p.pac_C, p.pac_E
+
+    def pac(a, B, D):
+        Ba = B * a
+        return D * ca.sin(C * ca.atan(Ba - E * (Ba - ca.atan(Ba))))
+
+    vden = ca.fmax(vx, p.v_slip_min)
+    af = delta - ca.atan2(vy + p.lf * r, vden)
+    ar = -ca.atan2(vy - p.lr * r, vden)
+    Fyf, Fyr = pac(af, Bf, Df), pac(ar, Br, Dr)
+    cd, sd = ca.cos(delta), ca.sin(delta)
+    Fres = p.f_roll * p.m * G * ca.tanh(vx / V_EPS) + 0.5 * RHO_AIR * p.CdA * vx * ca.fabs(vx)
+    half = 0.5 * F
+    latf = Fyf * cd + half * sd
+    dx = ca.vertcat(
+        vx * ca.cos(psi) - vy * ca.sin(psi),
+        vx * ca.sin(psi) + vy * ca.cos(psi),
+        r,
+        (half * (1 + cd) - Fyf * sd - Fres) / p.m + vy * r,
+        (latf + Fyr) / p.m - vx * r,
+        (p.lf * latf - p.lr * Fyr) / p.Iz,
+        (dc - delta) / p.tau_steer,
+    )
+    return ca.Function("f", [x, u], [dx])
+
+
+class NmpcState:
+    __slots__ = ("z", "lam_x", "lam_g", "status", "iters", "fails")
+
+    def __init__(self, z0: np.ndarray) -> None:
+        self.z = z0
+        self.lam_x = np.zeros(4)
+        self.lam_g = np.zeros(0)
+        self.status = ""
+        self.iters = 0
+        self.fails = 0
+
+
+class NmpcController:
+    """Nonlinear MPC for both axes behind the common step interface."""
+
+    name = "nmpc"
+
+    def __init__(self, params: VehicleParams, dt: float = 0.02, N: int = 10, Nc: int = 2,
+                 pred_dt: float = 0.05, substeps: int = 2, solver: str = "ipopt",
+                 weights: LqrWeights | None = None) -> None:
+        import casadi as ca
+
+        if not (1 <= Nc <= N):
+            raise ValueError(f"NMPC needs 1 <= Nc <= N, got N={N}, Nc={Nc}")
+        if solver not in ("ipopt", "sqp"):
+            raise ValueError(f"NMPC solver must be 'ipopt' or 'sqp', got {solver!r}")
+        self.p, self.dt, self.N, self.Nc, self.Ts, self.solver_name = params, dt, N, Nc, pred_dt, solver
+        if solver == "sqp":
+            self.name = "nmpc-sqp"
+        p = params
+        w = weights or default_weights(p)
+        Ql, Rl, Qo, Ro = w.Q_lat(), w.R_lat(), w.Q_long(), w.R_long(p)
+        v_nom = 60.0 / 3.6 if p.name != "scale" else 1.0
+        _, Pl = dlqr(*lateral_dt(p, v_nom, pred_dt)[:2], Ql, Rl)
+        _, Po = dlqr(*longitudinal_dt(p, v_nom, pred_dt), Qo, Ro)
+        f = _model(ca, p)
+        h = pred_dt / substeps
+        x0 = ca.SX.sym("x0", 7)
+        z = ca.SX.sym("z", 2 * Nc)  # [F_0, δ_0, F_1, δ_1, ...]
+        # parameters per predicted step k = 1..N: X_d, Y_d, ψ_d, v_xd, v_yd, r_d, F_ff, δ_d
+        prm = ca.SX.sym("p", 8 * N)
+        x = x0
+        J = 0
+        Q6 = np.zeros((6, 6))
+        Q6[:2, :2] = Qo
+        Q6[2:, 2:] = Ql
+        P6 = np.zeros((6, 6))
+        P6[:2, :2] = Po
+        P6[2:, 2:] = Pl
+        # Decision variables are scaled to O(1): F = F_s z_F (F_s = M g), δ = z_δ.
+        self.F_s = p.m * G
+        for k in range(N):
+            j = min(k, Nc - 1)
+            u = ca.vertcat(self.F_s * z[2 * j], z[2 * j + 1])
+            for _ in range(substeps):
+                k1 = f(x, u)
+                k2 = f(x + 0.5 * h * k1, u)
+                k3 = f(x + 0.5 * h * k2, u)
+                k4 = f(x + h * k3, u)
+                x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+            Xd, Yd, psid, vxd, vyd, rd, Fff, dd = (prm[8 * k + i] for i in range(8))
+            c, s = ca.cos(psid), ca.sin(psid)
+            dX, dY = x[0] - Xd, x[1] - Yd
+            cp, sp = ca.cos(x[2]), ca.sin(x[2])
+            VX = x[3] * cp - x[4] * sp - (vxd * c - vyd * s)
+            VY = x[3] * sp + x[4] * cp - (vxd * s + vyd * c)
+            e = ca.vertcat(c * dX + s * dY, x[3] - vxd, -s * dX + c * dY, -s * VX + c * VY,
+                           x[2] - psid, x[5] - rd)
+            W = P6 if k == N - 1 else Q6
+            J = J + ca.mtimes([e.T, W, e]) + Ro[0, 0] * (u[0] - Fff) ** 2 + Rl[0, 0] * (u[1] - dd) ** 2
+        nlp = {"x": z, "p": ca.vertcat(x0, prm), "f": J}
+        if solver == "ipopt":
+            opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 30,
+                    "ipopt.tol": 1e-6, "ipopt.warm_start_init_point": "yes",
+                    "ipopt.warm_start_bound_push": 1e-9, "ipopt.warm_start_mult_bound_push": 1e-9,
+                    "ipopt.mu_init": 1e-4}
+            self.solver = ca.nlpsol("nmpc", "ipopt", nlp, opts)
+        else:
+            opts = {"qpsol": "qrqp", "qpsol_options": {"print_iter": False, "print_header": False, "error_on_fail": False},
+                    "print_header": False, "print_iteration": False, "print_status": False, "print_time": False,
+                    "max_iter": 10, "error_on_fail": False}
+            self.solver = ca.nlpsol("nmpc_sqp", "sqpmethod", nlp, opts)
+        self.lbz = np.tile([p.F_min / self.F_s, -p.delta_max], Nc)
+        self.ubz = np.tile([p.F_max / self.F_s, p.delta_max], Nc)
+        self._prm = np.empty(7 + 8 * N)
+
+    def init_state(self) -> NmpcState:
+        return NmpcState(np.zeros(2 * self.Nc))
+
+    def _reference(self, ref: Reference, out: np.ndarray) -> None:
+        """Extrapolate the desired trajectory over the horizon (kinematic bicycle, constant a_xd, δ_d)."""
+        p, Ts = self.p, self.Ts
+        L, k = p.L, p.lr / p.L
+        X, Y, psi, v, d = ref.X_d, ref.Y_d, ref.psi_d, ref.v_d, ref.delta_d
+        a = ref.a_xd
+        beta = math.atan(k * math.tan(d))
+        cb, sb, td = math.cos(beta), math.sin(beta), math.tan(d)
+        for i in range(self.N):
+            v1 = max(0.0, v + a * Ts)
+            vm = 0.5 * (v + v1)
+            r = vm * cb * td / L
+            psim = psi + 0.5 * r * Ts
+            X += vm * math.cos(psim + beta) * Ts
+            Y += vm * math.sin(psim + beta) * Ts
+            psi += r * Ts
+            v = v1
+            vx = v * cb
+            o = 8 * i
+            out[o:o + 8] = (X, Y, psi, vx, v * sb, v * cb * td / L,
+                            p.m * a + nominal_resistance(p, vx), d)
+
+    def step(self, state: NmpcState, ref: Reference, meas: Measurement) -> tuple[NmpcState, Command]:
+        p = self.p
+        prm = self._prm
+        # Express the pose relative to the reference so the NLP sees small numbers and unwrapped angles.
+        prm[:7] = (meas.X - ref.X_d, meas.Y - ref.Y_d, ref.psi_d + wrap(meas.psi - ref.psi_d),
+                   meas.vx, meas.vy, meas.r, meas.delta)
+        self._reference(ref, prm[7:])
+        prm[7::8] -= ref.X_d
+        prm[8::8] -= ref.Y_d
+        if not np.all(np.isfinite(prm)):
+            return state, Command(0.0, 0.0)
+        z0 = np.clip(state.z, self.lbz, self.ubz)
+        sol = self.solver(x0=z0, p=prm, lbx=self.lbz, ubx=self.ubz, lam_x0=state.lam_x)
+        st = self.solver.stats()
+        state.status = st.get("return_status", "")
+        state.iters = int(st.get("iter_count", 0))
+        z = np.asarray(sol["x"]).ravel()
+        if not np.all(np.isfinite(z)):
+            state.fails += 1
+            z = z0
+        else:
+            state.lam_x = np.asarray(sol["lam_x"]).ravel()
+            if not st.get("success", False):
+                state.fails += 1
+        state.z = z
+        return state, saturate(p, self.F_s * float(z[0]), float(z[1]))
+
+
+def NmpcSqpController(params: VehicleParams, dt: float = 0.02, **kw) -> NmpcController:
+    """The same NMPC problem solved by SQP (sqpmethod + qrqp)."""
+    kw.setdefault("solver", "sqp")
+    return NmpcController(params, dt, **kw)
