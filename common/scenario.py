@@ -103,7 +103,77 @@ def lateral(speed_kmh: float, disturbance: bool = True, duration: float = 60.0, 
                     disturbance=disturbance, path=path)
 
 
-BUILDERS: dict[str, Callable[..., Scenario]] = {"longitudinal": longitudinal, "lateral": lateral}
+def _dlc_path(x: tuple[float, ...], y: tuple[float, ...]) -> Callable[[float], float]:
+    """A centreline through breakpoints (x_i, y_i): constant between pairs, cosine transitions."""
+
+    def path(X: float) -> float:
+        if X <= x[0]:
+            return y[0]
+        for i in range(len(x) - 1):
+            if X <= x[i + 1]:
+                if y[i + 1] == y[i]:
+                    return y[i]
+                s = (X - x[i]) / (x[i + 1] - x[i])
+                return y[i] + 0.5 * (y[i + 1] - y[i]) * (1.0 - math.cos(math.pi * s))
+        return y[-1]
+
+    return path
+
+
+def dlc(speed_kmh: float, disturbance: bool = True, duration: float | None = None,
+        vehicle_width: float = 1.80, approach: float | None = None) -> Scenario:
+    """ISO 3888-1:2018 severe double lane change (closed loop, constant speed, no disturbance).
+
+    Track (the standard's Table 1; w = vehicle width [m])::
+
+        section   1 (lane 1)   2        3 (lane 3)   4        5 (lane 5)   6
+        length    15 m         30 m     25 m         25 m     15 m         15 m
+        width     1.1w+0.25    -        1.2w+0.25    -        1.3w+0.25    -
+
+    Offset convention (the standard gives the 3.5 m lateral offset in its
+    figure; we follow Project Chrono's implementation of ISO 3888-1,
+    ``src/demos/vehicle/wheeled_models/demo_VEH_HMMWV_DoubleLaneChange.cpp``,
+    class ``ISO3888_Wrapper``): lane 1 is centred on Y = 0; the right border of
+    lane 3 lies 3.5 m left of lane 1's centreline (lane 3 centre at
+    3.5 + (1.2w+0.25)/2 m); lane 5 shares lane 1's right border (centre at
+    ((1.3w+0.25) - (1.1w+0.25))/2 m). Cones stand at the start, middle and end
+    of each lane section on both borders (``extra["cones"]``, with the side of
+    each in ``extra["cone_sides"]``).
+
+    The driver's target path is the centreline: the lane centres, joined by
+    cosine transitions over sections 2 and 4. The car enters at the test
+    speed after an approach of ``approach`` metres (default 2 s of travel,
+    at least 30 m). The driver previews T_p = 0.6 s (plus twice the
+    round-trip delay, as everywhere) instead of the default 1.2 s: with the
+    default the preview spans a whole lane section and the driver cuts the
+    gates at any speed; 0.6 s is the shortest preview at which the driver model
+    steers the 60 km/h DLC without oscillating, for every controller and for
+    direct teleoperation alike (``extra["driver_gains"]``). ``disturbance`` is accepted for a uniform builder signature;
+    the test has none.
+    """
+    v = speed_kmh * KMH
+    w = vehicle_width
+    wA, wB, wC = 1.1 * w + 0.25, 1.2 * w + 0.25, 1.3 * w + 0.25
+    yA, yB, yC = 0.0, 3.5 + wB / 2.0, (wC - wA) / 2.0
+    x0 = approach if approach is not None else max(30.0, 2.0 * v)
+    xs = [x0, x0 + 15.0, x0 + 45.0, x0 + 70.0, x0 + 95.0, x0 + 110.0, x0 + 125.0]
+    path = _dlc_path((xs[1], xs[2], xs[3], xs[4]), (yA, yB, yB, yC))
+    cones: list[tuple[float, float]] = []
+    sides: list[str] = []
+    for (a, b), yc, wl in (((xs[0], xs[1]), yA, wA), ((xs[2], xs[3]), yB, wB), ((xs[4], xs[5]), yC, wC)):
+        for X in (a, 0.5 * (a + b), b):
+            cones += [(X, yc + wl / 2.0), (X, yc - wl / 2.0)]
+            sides += ["L", "R"]
+    if duration is None:
+        duration = (xs[6] + 20.0) / max(v, 0.1) + 1.0
+    sections = {"lane1": (xs[0], xs[1], yA, wA), "lane3": (xs[2], xs[3], yB, wB), "lane5": (xs[4], xs[6], yC, wC)}
+    return Scenario(kind="dlc", speed=v, v0=v, duration=duration, t_ref=0.0, t_dist=math.inf,
+                    lane_offset=yB, lane_width=wA, disturbance=False, path=path,
+                    extra={"driver_gains": {"T_p": 0.6}, "cones": cones, "cone_sides": sides, "sections": sections, "vehicle_width": w,
+                           "source": "ISO 3888-1:2018 Table 1; offset convention of Project Chrono ISO3888_Wrapper"})
+
+
+BUILDERS: dict[str, Callable[..., Scenario]] = {"longitudinal": longitudinal, "lateral": lateral, "dlc": dlc}
 
 
 def build(kind: str, speed_kmh: float, **kw) -> Scenario:

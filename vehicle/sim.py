@@ -40,6 +40,7 @@ from wavedrive.common.scenario import Scenario
 from wavedrive.common.signals import Command, Measurement
 from wavedrive.operator.core import OperatorCore
 from wavedrive.operator.driver_model import DriverGains, ScriptedDriver, gains_for_delay
+from wavedrive.vehicle.controllers.base import tracking_errors
 from wavedrive.vehicle.core import VehicleCore
 
 DT = 0.02
@@ -120,7 +121,9 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
     veh = VehicleCore(p, controller, dt, timer=time.perf_counter_ns, controller_options=controller_options)
     veh.reset(meas0)
     if driver_gains is None:
-        driver_gains = gains_for_delay((fwd_model.median_ms() + back_model.median_ms()) / 1000.0)
+        # A scenario may set the driver's base gains (e.g. the DLC's shorter preview).
+        base = DriverGains(**scenario.extra["driver_gains"]) if "driver_gains" in scenario.extra else None
+        driver_gains = gains_for_delay((fwd_model.median_ms() + back_model.median_ms()) / 1000.0, base)
     driver = ScriptedDriver(scenario, p, dt, driver_gains)
     y0 = (meas0.vx, meas0.r)
     w0 = op.steady_waves(y0)
@@ -131,7 +134,7 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
 
     n = int(round(scenario.duration / dt))
     cols = ("v", "vd", "X", "Y", "psi", "Xd", "Yd", "F", "delta", "e1", "e2", "e3", "tE_us",
-            "v_l", "energy", "F_l", "dd_l")
+            "v_l", "energy", "F_l", "dd_l", "te1", "tde1", "te2", "te3")
     tr = {c: np.empty(n) for c in cols} if record else {}
     tE = np.empty(n)
     y_l = y0
@@ -140,6 +143,7 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
     dd_direct = 0.0
     energy_min = 0.0
     period_ns = dt * 1e9
+    te = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     for k in range(n):
         t = k * dt
         # 1-2. operator
@@ -167,6 +171,8 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
             else:
                 overruns += 1  # zero-order hold on overrun: keep the previous command
             back.send(t, out.w_f)
+            if record:
+                te = tracking_errors(out.ref, meas)
         view.send(t, meas)
         tE[k] = us
         # 4. plant
@@ -188,6 +194,8 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
             tr["v_l"][k] = y_l[0]
             tr["energy"][k] = stored
             tr["F_l"][k], tr["dd_l"][k] = x_l
+            # The controller's own tracking errors (zero in direct mode: no reference).
+            tr["te1"][k], tr["tde1"][k], tr["te2"][k], tr["te3"][k] = te[0], te[1], te[2], te[4]
     t_arr = np.arange(n) * dt
     res = SimResult(scenario, "direct" if direct else controller, seed, t_arr, tr)
     res.metrics = scenario_metrics(res) if record else {}
@@ -231,4 +239,41 @@ def scenario_metrics(res: SimResult) -> dict[str, Any]:
             "max_speed_error_kmh": float(np.abs(tr["v"] - sc.speed).max() * 3.6),
             "speed_kmh": sc.speed * 3.6,
         }
+    if sc.kind == "dlc":
+        return dlc_metrics(sc, tr)
     return {}
+
+
+def dlc_metrics(sc: Scenario, tr: dict[str, np.ndarray], length: float | None = None) -> dict[str, Any]:
+    """ISO 3888-1 metrics from the CG path.
+
+    l1_m: max |Y - lane-3 centre| while the CG is in section 3 (after the first
+    lane change); l2_m: max |Y - lane-5 centre| while the CG is in sections 5-6
+    (after the second). cones_hit: cones whose position lies inside the
+    vehicle's lateral extent as the CG passes them, the extent being
+    Y ± (w/2 |cos ψ| + ℓ/2 |sin ψ|) for body width w and length ℓ (the
+    footprint's half-extent across the road).
+    """
+    X, Y, psi = tr["X"], tr["Y"], tr["psi"]
+    secs = sc.extra["sections"]
+    w = sc.extra.get("vehicle_width", 1.8)
+    ell = length if length is not None else sc.extra.get("vehicle_length", 4.6)
+
+    def dev(name: str) -> float:
+        a, b, yc, _ = secs[name]
+        m = (X >= a) & (X <= b)
+        return float(np.abs(Y[m] - yc).max()) if m.any() else float("nan")
+
+    hit = 0
+    for (xc, yc), side in zip(sc.extra["cones"], sc.extra["cone_sides"]):
+        if X[-1] < xc:
+            hit += 1  # never reached: the run failed before this cone
+            continue
+        y = float(np.interp(xc, X, Y))
+        ps = float(np.interp(xc, X, psi))
+        ext = 0.5 * w * abs(math.cos(ps)) + 0.5 * ell * abs(math.sin(ps))
+        if (side == "L" and y + ext > yc) or (side == "R" and y - ext < yc):
+            hit += 1
+    return {"l1_m": dev("lane3"), "l2_m": dev("lane5"), "cones_hit": hit, "cones_total": len(sc.extra["cones"]),
+            "max_abs_delta_rad": float(np.abs(tr["delta"]).max()), "speed_kmh": sc.speed * 3.6,
+            "min_speed_kmh": float(tr["v"].min() * 3.6)}

@@ -9,7 +9,7 @@ import sys
 
 from wavedrive.common.delay import DelaySpecError, parse_delay
 
-SCENARIOS = ("longitudinal", "lateral")
+SCENARIOS = ("longitudinal", "lateral", "dlc")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -53,7 +53,11 @@ def run(args: argparse.Namespace) -> int:
     kw = {"disturbance": not args.no_disturbance}
     if args.duration:
         kw["duration"] = args.duration
+    if args.scenario == "dlc":
+        kw["vehicle_width"] = preset(args.preset).width
     sc = S.build(args.scenario, args.speed, **kw)
+    if args.scenario == "dlc":
+        sc.extra["vehicle_length"] = preset(args.preset).length
     res = simulate(sc, controller=args.controller if args.controller != "direct" else "rbfn",
                    params=preset(args.preset), delay=fwd, delay_back=back, seed=args.seed,
                    direct=args.controller == "direct")
@@ -63,6 +67,13 @@ def run(args: argparse.Namespace) -> int:
     m["delay_back"] = back.spec()
     if args.json:
         print(json.dumps(m))
+        return 0
+    if args.scenario == "dlc":
+        print(f"ISO 3888-1 double lane change at {args.speed:g} km/h, controller {m['controller']}, preset {m['preset']}, "
+              f"delay {m['delay']} / {m['delay_back']}, seed {args.seed}")
+        print(f"  l1 = {m['l1_m']:.2f} m (lane 3), l2 = {m['l2_m']:.2f} m (lane 5), cones hit {m['cones_hit']}/{m['cones_total']}, "
+              f"max |delta| {m['max_abs_delta_rad']:.2f} rad")
+        print(f"  controller step t_E: median {m['tE_ms'] * 1000:.1f} us, p99 {m['tE_p99_ms'] * 1000:.1f} us; overruns {m['overruns']}")
         return 0
     unit, h = ("km/h", "h") if args.scenario == "longitudinal" else ("m", "l")
     key1, key2 = (f"{h}1_kmh", f"{h}2_kmh") if h == "h" else ("l1_m", "l2_m")
