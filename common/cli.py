@@ -19,12 +19,14 @@ COMMANDS: dict[str, tuple[object, str]] = {
     "bench": (
         {
             "sim": ("wavedrive.vehicle.bench", "simulator speed and RBFN controller step time"),
+            "controllers": ("wavedrive.vehicle.bench_controllers", "step time of every controller on the same inputs"),
         },
         "benchmarks (print what they measure)",
     ),
     "experiment": (
         {
             "tune": ("wavedrive.vehicle.tune_cli", "tune a baseline's gains (PID: Ziegler-Nichols + IAE grid search)"),
+            "tables": ("wavedrive.vehicle.tables_cli", "regenerate every table of the paper (ours beside theirs)"),
         },
         "paper experiments and studies",
     ),

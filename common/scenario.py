@@ -51,16 +51,22 @@ class Scenario:
     disturbance: bool = True
     path: Callable[[float], float] | None = field(default=None, compare=False)
     extra: dict = field(default_factory=dict, compare=False)
+    env_fn: Callable[[float], Environment] | None = field(default=None, compare=False)
+    speed_fn: Callable[[float], float] | None = field(default=None, compare=False)
 
     def env(self, t: float) -> Environment:
-        """Road and wind at time t."""
+        """Road and wind at time t (``env_fn`` overrides the step-and-ramp disturbance)."""
+        if self.env_fn is not None:
+            return self.env_fn(t)
         if not self.disturbance or t < self.t_dist:
             return Environment()
         a = min(1.0, (t - self.t_dist) / self.ramp) if self.ramp > 0 else 1.0
         return Environment(slope=a * self.slope, wind=a * self.wind, bank=a * self.bank)
 
     def target_speed(self, t: float) -> float:
-        """The speed the driver wants at time t."""
+        """The speed the driver wants at time t (``speed_fn`` overrides the single step)."""
+        if self.speed_fn is not None:
+            return self.speed_fn(t)
         return self.speed if t >= self.t_ref else self.v0
 
     def target_y(self, X: float) -> float:
@@ -171,6 +177,90 @@ def dlc(speed_kmh: float, disturbance: bool = True, duration: float | None = Non
                     lane_offset=yB, lane_width=wA, disturbance=False, path=path,
                     extra={"driver_gains": {"T_p": 0.6}, "cones": cones, "cone_sides": sides, "sections": sections, "vehicle_width": w,
                            "source": "ISO 3888-1:2018 Table 1; offset convention of Project Chrono ISO3888_Wrapper"})
+
+
+class _GradeProfile:
+    """A random road-grade profile over distance: a sum of sinusoids (picklable, seeded).
+
+    grade(s) = Σ a_i sin(2π s/λ_i + φ_i) with wavelengths λ_i log-spaced from
+    ``lam_min`` to ``lam_max`` [m], random phases, amplitudes scaled so the RMS
+    grade is ``rms`` [rad]. Evaluated at s = v t (the car holds its speed).
+    """
+
+    def __init__(self, seed: int, v: float, rms: float, wind: float, lam_min: float = 1.0, lam_max: float = 8.0,
+                 n: int = 6) -> None:
+        import numpy as np
+
+        rng = np.random.default_rng(seed)
+        self.lam = np.geomspace(lam_min, lam_max, n)
+        self.phi = rng.uniform(0.0, 2.0 * math.pi, n)
+        a = rng.uniform(0.5, 1.0, n)
+        self.a = a * rms * math.sqrt(2.0) / math.sqrt(float(np.sum(a * a)))
+        self.v, self.wind = v, wind
+
+    def grade(self, s: float) -> float:
+        return float(sum(a * math.sin(2.0 * math.pi * s / lam + ph) for a, lam, ph in zip(self.a, self.lam, self.phi)))
+
+    def __call__(self, t: float) -> Environment:
+        return Environment(slope=self.grade(self.v * t), wind=self.wind)
+
+
+class _Bank:
+    def __init__(self, bank: float) -> None:
+        self.bank = bank
+
+    def __call__(self, t: float) -> Environment:
+        return Environment(bank=self.bank)
+
+
+class _StopAt:
+    def __init__(self, v: float, t_stop: float) -> None:
+        self.v, self.t_stop = v, t_stop
+
+    def __call__(self, t: float) -> float:
+        return self.v if t < self.t_stop else 0.0
+
+
+def speed_hold(speed_ms: float, outside: bool = False, seed: int = 0, duration: float = 40.0,
+               wind: float = 5.0, grade_rms_deg: float = 2.0) -> Scenario:
+    """The scale-car speed-holding test (§IV-B-1): hold ``speed_ms`` [m/s] (the car starts at it).
+
+    Lab: flat road, still air. Outside: a 5 m/s head wind and uneven terrain as
+    a random grade profile (RMS 2°, wavelengths 1-8 m, seeded by ``seed``).
+    Metric: the maximum speed deviation after the response has settled
+    (t >= t_ref = 10 s).
+    """
+    env_fn = _GradeProfile(1000 + seed, speed_ms, math.radians(grade_rms_deg), wind) if outside else None
+    return Scenario(kind="speed_hold", speed=speed_ms, v0=speed_ms, duration=duration, t_ref=10.0,
+                    t_dist=0.0, disturbance=outside, env_fn=env_fn,
+                    extra={"setting": "outside" if outside else "lab"})
+
+
+def lane_stop(speed_ms: float, bank_deg: float = 0.0, lane_width: float = 0.96, duration: float | None = None,
+              lane_change_time: float = 3.0) -> Scenario:
+    """The scale-car lane-change test (§IV-B-1): change one lane to the left, then stop.
+
+    Lane width 0.96 m = the car's width (0.31 m) + 0.65 m, so that a car centred
+    in its lane has W_l = W_r = 0.325 m (the paper's lab values sum to ≈ 0.65 m).
+    The lane change (cosine path, one lane width to the left) starts 2 s in and
+    takes ``lane_change_time``; the driver keeps the speed for 4 s more and then
+    stops (target speed 0). ``bank_deg`` tilts the whole road: negative pushes
+    the car to the left (we read the paper's "Up" as the bank pushing the car
+    towards its left lane border, W_l shrinking, as in its table), positive to
+    the right ("Down"). Metrics W_l, W_r: distances from the left / right wheels
+    to the target lane's borders once stopped.
+    """
+    v = speed_ms
+    t_ref = 2.0
+    path = _cosine_lane_change(v * t_ref, v * lane_change_time, lane_width)
+    t_stop = t_ref + lane_change_time + 4.0
+    if duration is None:
+        duration = t_stop + 8.0
+    return Scenario(kind="lane_stop", speed=v, v0=v, duration=duration, t_ref=t_ref, t_dist=0.0,
+                    bank=math.radians(bank_deg), lane_offset=lane_width, lane_width=lane_width,
+                    lane_change_time=lane_change_time, disturbance=bank_deg != 0.0, path=path,
+                    env_fn=_Bank(math.radians(bank_deg)), speed_fn=_StopAt(v, t_stop),
+                    extra={"t_stop": t_stop})
 
 
 BUILDERS: dict[str, Callable[..., Scenario]] = {"longitudinal": longitudinal, "lateral": lateral, "dlc": dlc}

@@ -98,12 +98,14 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
              delay: str | DelayModel = "gev", delay_back: str | DelayModel | None = None,
              seed: int = 0, dt: float = DT, driver_gains: DriverGains | None = None,
              controller_options: dict | None = None, direct: bool = False,
-             record: bool = True) -> SimResult:
+             record: bool = True, hold_on_overrun: bool = True) -> SimResult:
     """Run one scenario in closed loop and compute its metrics.
 
     ``direct=True`` is direct teleoperation: the operator's commands go straight to
     the actuators (F_c = F_l, δ_c = δ_l, delayed by T1), no wave channel, no tracking
-    controller.
+    controller. ``hold_on_overrun=False`` applies every command however long its
+    step took (the overruns are still counted): a run is then a pure function of
+    its arguments and seed even on a loaded machine.
     """
     p = params or preset("full")
     fwd_model = parse_delay(delay) if isinstance(delay, str) else delay
@@ -170,6 +172,8 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
                 cmd = out.cmd
             else:
                 overruns += 1  # zero-order hold on overrun: keep the previous command
+                if not hold_on_overrun:
+                    cmd = out.cmd
             back.send(t, out.w_f)
             if record:
                 te = tracking_errors(out.ref, meas)
@@ -241,7 +245,30 @@ def scenario_metrics(res: SimResult) -> dict[str, Any]:
         }
     if sc.kind == "dlc":
         return dlc_metrics(sc, tr)
+    if sc.kind == "speed_hold":
+        m = t >= sc.t_ref
+        return {"max_speed_dev_ms": float(np.abs(tr["v"][m] - sc.speed).max()), "speed_ms": sc.speed}
+    if sc.kind == "lane_stop":
+        return lane_stop_metrics(sc, tr)
     return {}
+
+
+def lane_stop_metrics(sc: Scenario, tr: dict[str, np.ndarray], p: VehicleParams | None = None) -> dict[str, Any]:
+    """W_l, W_r [m]: distance from the left (right) wheels to the target lane's left (right) border at the end.
+
+    Wheels at the body corners (±w/2 across, +lf / -lr along the car); negative
+    means a wheel is over the border. Also the final speed, to check the car stopped.
+    """
+    p = p or preset(sc.extra.get("preset", "scale"))
+    X, Y, psi = float(tr["X"][-1]), float(tr["Y"][-1]), float(tr["psi"][-1])
+    c, s = math.cos(psi), math.sin(psi)
+    half = 0.5 * p.width
+    ys_left = [Y + s * a + c * half for a in (p.lf, -p.lr)]
+    ys_right = [Y + s * a - c * half for a in (p.lf, -p.lr)]
+    yc = sc.target_y(X)
+    return {"W_l_m": float(yc + 0.5 * sc.lane_width - max(ys_left)),
+            "W_r_m": float(min(ys_right) - (yc - 0.5 * sc.lane_width)),
+            "final_speed_ms": float(tr["v"][-1]), "speed_ms": sc.speed}
 
 
 def dlc_metrics(sc: Scenario, tr: dict[str, np.ndarray], length: float | None = None) -> dict[str, Any]:

@@ -13,13 +13,15 @@ speed is used (gain scheduling on the measured v_x)::
     δ = δ_d - K2 E2
 
 Weights (Bryson's rule: each state weighted by 1/(acceptable deviation)², the
-input by 1/(acceptable effort)²), then one scalar trade-off per axis chosen by
-a sweep on the nominal (disturbance-free) 60 km/h scenarios, minimising the
-integral of |e2| (|ė1|) without steering chatter or force saturation in the
-lane change. The values (full preset):
+input by 1/(acceptable effort)²), then one scalar trade-off on R swept over
+four decades (R × 10, 3, 1, 1/3, …, 1/10⁴) on the nominal (disturbance-free)
+60 km/h scenarios. The IAE of e2 and ė1 falls monotonically as R shrinks and
+flattens below R/100 (within 7 % of its limit: e2 0.0127 m·s vs 0.0119 at
+R/10⁴, ė1 4.5e-6 vs 3.7e-6 m), while the steering activity Σ|Δδ| keeps rising
+(+11 % at R/100, +20 % at R/10⁴); we take R/100. The values (full preset):
 
-    lateral:      e2 0.05 m, ė2 0.5 m/s, e3 0.05 rad, ė3 0.5 rad/s;  δ 0.05 rad
-    longitudinal: e1 1 m, ė1 0.1 m/s;  F 0.1 M g
+    lateral:      e2 0.05 m, ė2 0.5 m/s, e3 0.05 rad, ė3 0.5 rad/s;  δ 0.5 rad
+    longitudinal: e1 1 m, ė1 0.1 m/s;  F 1.0 M g
 
 and for the scale preset the same deviations scaled by the wheelbase ratio
 (0.33 m / 2.68 m) for positions and by the speed ratio (1 / 16.7) for speeds.
@@ -53,10 +55,10 @@ class LqrWeights:
     de2: float = 0.5
     e3: float = 0.05
     de3: float = 0.5
-    delta: float = 0.05
+    delta: float = 0.5
     e1: float = 1.0
     de1: float = 0.1
-    force_g: float = 0.1  # F deviation as a fraction of M g
+    force_g: float = 1.0  # F deviation as a fraction of M g
 
     def Q_lat(self) -> np.ndarray:
         return np.diag([1 / self.e2**2, 1 / self.de2**2, 1 / self.e3**2, 1 / self.de3**2])

@@ -22,9 +22,11 @@ LQR gain (the unit test checks this). The horizon is condensed to the four free
 moves (a dense 4x4 Hessian, block-diagonal in the two axes) and handed to OSQP
 as a sparse problem, warm-started from the previous solution; bounds are box
 constraints. Tuning: T_p was chosen by a sweep over 0.02, 0.05 and 0.1 s on the
-nominal 60 km/h scenarios (IAE of e2 and ė1); 0.05 s (a 0.5 s horizon) gave the
-smallest errors without steering chatter; the weights are the LQR's, so the
-two model-based baselines compare like with like.
+nominal 60 km/h scenarios (IAE of e2: 0.031, 0.047, 0.080 m·s; of ė1: 2.0e-5,
+2.0e-5, 2.5e-5 m); T_p = 0.02 s (the control period, a 0.2 s horizon) is best:
+the error model has no preview of the operator's future commands, so a longer
+horizon only predicts further along an extrapolated reference. The weights are
+the LQR's, so the two model-based baselines compare like with like.
 """
 
 from __future__ import annotations
@@ -99,7 +101,7 @@ class MpcController:
     name = "mpc"
 
     def __init__(self, params: VehicleParams, dt: float = 0.02, N: int = 10, Nc: int = 2,
-                 pred_dt: float = 0.05, weights: LqrWeights | None = None, affine: bool = True) -> None:
+                 pred_dt: float = 0.02, weights: LqrWeights | None = None, affine: bool = True) -> None:
         if not (1 <= Nc <= N):
             raise ValueError(f"MPC needs 1 <= Nc <= N, got N={N}, Nc={Nc}")
         self.p, self.dt, self.N, self.Nc, self.Ts, self.affine = params, dt, N, Nc, pred_dt, affine
