@@ -27,12 +27,15 @@ COMMANDS: dict[str, tuple[object, str]] = {
             "sim": ("wavedrive.vehicle.bench", "simulator speed and RBFN controller step time"),
             "transport": ("wavedrive.common.bench_transport", "control latency, camera latency, loop jitter, RSS over Zenoh"),
             "vesc": ("wavedrive.vehicle.vesc.bench", "VESC frame decoder throughput and pty round-trip latency"),
+            "controllers": ("wavedrive.vehicle.bench_controllers", "step time of every controller on the same inputs"),
         },
         "benchmarks (print what they measure)",
     ),
     "experiment": (
         {
             "passivity": ("wavedrive.vehicle.experiment_passivity", "wave-channel passivity under jitter and loss: none vs each strategy"),
+            "tune": ("wavedrive.vehicle.tune_cli", "tune a baseline's gains (PID: Ziegler-Nichols + IAE grid search)"),
+            "tables": ("wavedrive.vehicle.tables_cli", "regenerate every table of the paper (ours beside theirs)"),
         },
         "paper experiments and studies",
     ),
