@@ -308,6 +308,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S seconds (0: run until SIGTERM/SIGINT)")
     p.add_argument("--summary", metavar="FILE", help="write a JSON summary here at exit ('-': stdout)")
     p.add_argument("--initial-speed", type=float, default=None, metavar="M/S", help="sim backend: start driving straight at this speed")
+    p.add_argument("--safe-stop", action="store_true", help="one shot: put the actuators in their safe state (brake, servo centred) and exit; no Zenoh session (systemd runs this after the service stops or fails)")
 
 
 def config_from_args(args: argparse.Namespace) -> config.Config:
@@ -472,12 +473,45 @@ def main(cfg: config.Config, *, duration_s: float = 0.0, summary_path: str | Non
     return 0
 
 
+def safe_stop_once(cfg: config.Config) -> int:
+    """`wavedrive vehicle --safe-stop`: open the configured actuator backend,
+    call its ``safe_stop()`` (brake, servo centred), close it, exit.
+
+    systemd runs it after the vehicle service has stopped for any reason
+    (``ExecStopPost=``, so also after a crash or a watchdog kill, before the
+    restart) and once more when the service has failed for good
+    (``OnFailure=wavedrive-vehicle-safe.service``). No Zenoh session is
+    opened: it must work with the network down. Returns 0 when the safe
+    state was commanded, 1 when the backend could not be opened.
+    """
+    from wavedrive.common.params import preset
+    from wavedrive.vehicle.backend import make_backend
+
+    name = cfg.vehicle.backend
+    try:
+        backend = make_backend(name, preset(cfg.vehicle.preset))
+    except Exception as e:  # a missing port, a missing build: say so, and let systemd record the failure
+        print(f"wavedrive vehicle --safe-stop: cannot open backend {name!r}: {e}", file=sys.stderr)
+        return 1
+    try:
+        backend.safe_stop()
+    finally:
+        backend.close()
+    if name == "sim":
+        print("wavedrive vehicle --safe-stop: backend 'sim' drives no hardware; nothing to stop", flush=True)
+    else:
+        print(f"wavedrive vehicle --safe-stop: backend {name!r}: brake applied, steering centred", flush=True)
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         cfg = config_from_args(args)
     except config.ConfigError as e:
         print(f"wavedrive vehicle: {e}", file=sys.stderr)
         return 2
+    if args.safe_stop:
+        return safe_stop_once(cfg)
     stop = bus_mod.StopFlag()
     bus_mod.install_signal_handlers(stop)
     try:
