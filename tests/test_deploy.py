@@ -445,21 +445,45 @@ def service_env(unit: str, tmp_path: pathlib.Path, notify: str | None) -> dict[s
     return env
 
 
+SANDBOX = pathlib.Path(__file__).with_name("unit_sandbox.py")
+
+
+def sandboxed(unit: str, cmd: list[str]) -> list[str]:
+    """``cmd`` under the unit's seccomp restrictions (tests/unit_sandbox.py)."""
+    return [sys.executable, str(SANDBOX), str(DEPLOY / "systemd" / unit), "--", *cmd]
+
+
+def _sandbox_unavailable() -> str | None:
+    sys.path.insert(0, str(SANDBOX.parent))
+    try:
+        import unit_sandbox
+    finally:
+        sys.path.pop(0)
+    return unit_sandbox.available()
+
+
+@pytest.mark.parametrize("mode", ["plain", "sandboxed"])
 @pytest.mark.parametrize("unit", list(SERVICES))
-def test_service_notifies_and_stops_cleanly(staged, tmp_path, unit):
+def test_service_notifies_and_stops_cleanly(staged, tmp_path, unit, mode):
+    """``sandboxed``: under the unit's SystemCallFilter=, RestrictAddressFamilies=,
+    MemoryDenyWriteExecute= and NoNewPrivileges= (as systemd applies them), so a
+    hardening line that breaks numpy, OpenCV, casadi, rerun or Zenoh fails here."""
     command = SERVICES[unit]
     if command not in COMMANDS:
         pytest.skip(f"`wavedrive {command}` is not registered in common/cli.py on this branch yet")
+    if mode == "sandboxed" and (why := _sandbox_unavailable()):
+        pytest.skip(f"cannot apply the unit's seccomp restrictions here: {why}")
+    wrap = (lambda c: sandboxed(unit, c)) if mode == "sandboxed" else (lambda c: c)
     port = free_port()
     wd_s = seconds(unit_value(DEPLOY / "systemd" / unit, "Service", "WatchdogSec"))
     for pre in unit_values(DEPLOY / "systemd" / unit, "Service", "ExecStartPre"):
         cmd = [c.replace("/opt/wavedrive/", f"{staged}/opt/wavedrive/") for c in shlex.split(pre.lstrip("-"))]
-        r = subprocess.run(cmd, env=service_env(unit, tmp_path, None), capture_output=True, text=True, timeout=60)
+        r = subprocess.run(wrap(cmd), env=service_env(unit, tmp_path, None), capture_output=True, text=True, timeout=60)
         assert r.returncode == 0 or pre.startswith("-"), r.stderr
     sock_path = str(tmp_path / "notify")
     srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     srv.bind(sock_path)
-    cmd = service_command(staged, unit, "ExecStart", tmp_path, port)
+    cmd = wrap(service_command(staged, unit, "ExecStart", tmp_path, port))
     proc = subprocess.Popen(cmd, env=service_env(unit, tmp_path, sock_path), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
@@ -529,3 +553,38 @@ def test_vehicle_safe_stop_commands(staged, tmp_path):
         have_vesc = False
     if not have_vesc:
         assert p.returncode == 1 and "cannot open backend 'vesc'" in p.stderr, p.stderr
+
+
+PROBE = """
+import errno, mmap, os, socket
+r = {}
+try:
+    socket.socket(socket.AF_PACKET, socket.SOCK_RAW); r["af_packet"] = "ok"
+except OSError as e:
+    r["af_packet"] = errno.errorcode[e.errno]
+try:
+    mmap.mmap(-1, 4096, prot=mmap.PROT_READ | mmap.PROT_WRITE | mmap.PROT_EXEC); r["wx"] = "ok"
+except OSError as e:
+    r["wx"] = errno.errorcode[e.errno]
+try:
+    os.chroot("/"); r["chroot"] = "ok"
+except OSError as e:
+    r["chroot"] = errno.errorcode[e.errno]
+socket.socket(socket.AF_INET).close(); r["af_inet"] = "ok"
+print(r)
+"""
+
+
+def test_sandbox_applies_the_units_restrictions():
+    """The sandboxed service runs above mean something: under the vehicle
+    unit's settings a raw packet socket, writable+executable memory and a
+    call outside @system-service (chroot) are refused, while IP sockets work."""
+    if why := _sandbox_unavailable():
+        pytest.skip(f"cannot apply the unit's seccomp restrictions here: {why}")
+    if os.geteuid() != 0:
+        pytest.skip("the unrestricted baseline (AF_PACKET, chroot) needs root")
+    plain = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True, timeout=30)
+    assert plain.stdout.strip() == str({"af_packet": "ok", "wx": "ok", "chroot": "ok", "af_inet": "ok"}), plain.stderr
+    boxed = subprocess.run(sandboxed("wavedrive-vehicle.service", [sys.executable, "-c", PROBE]), capture_output=True,
+                           text=True, timeout=30)
+    assert boxed.stdout.strip() == str({"af_packet": "EAFNOSUPPORT", "wx": "EPERM", "chroot": "EPERM", "af_inet": "ok"}), boxed.stderr
