@@ -243,6 +243,14 @@ if [ -n "$OPERATOR_CONFIG" ]; then
             HOME_DIR="$(getent passwd "$USER_NAME" | cut -d: -f6)"
             [ -n "$HOME_DIR" ] || die "--user $USER_NAME: no such user"
         fi
+        # The directories belong to the operator (calibration rewrites the file there).
+        for d in "$HOME_DIR/.config" "$HOME_DIR/.config/wavedrive"; do
+            if [ ! -d "$PREFIX$d" ]; then
+                say "creating: $d"
+                if [ -n "$PREFIX" ]; then run install -d -m 0755 "$PREFIX$d"
+                else run install -d -m 0755 -o "$USER_NAME" -g "$(id -gn "$USER_NAME")" "$d"; fi
+            fi
+        done
         put_config "$DEPLOY/config/$OPERATOR_CONFIG" "$HOME_DIR/.config/wavedrive/operator.toml" "$USER_NAME:"
     else
         say "operator config: not copied (no --user); each operator runs:"

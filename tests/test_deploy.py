@@ -309,6 +309,22 @@ def test_systemd_analyze_verify(verify_root, tmp_path, unit):
     assert p.returncode == 0 and out == "", out
 
 
+# systemd-analyze security: 0 (fully confined) .. 10 (unconfined); "OK" is below 4.
+# The vehicle needs devices, the network and real-time scheduling; the others less.
+EXPOSURE_LIMITS = {"wavedrive-vehicle.service": 2.5, "wavedrive-vehicle-safe.service": 2.0}
+
+
+@pytest.mark.parametrize("unit", [u for u in UNITS if u not in USER_UNITS])
+def test_systemd_analyze_security_exposure(unit):
+    if SYSTEMD_ANALYZE is None:
+        pytest.skip("systemd-analyze is not installed on this machine")
+    p = subprocess.run([SYSTEMD_ANALYZE, "security", "--offline=yes", "--no-pager", str(DEPLOY / "systemd" / unit)],
+                       capture_output=True, text=True, timeout=60, env=dict(os.environ, SYSTEMD_COLORS="0"))
+    m = re.search(r"Overall exposure level for \S+: (\d+\.\d+)", p.stdout + p.stderr)
+    assert m, p.stdout[-2000:] + p.stderr[-2000:]
+    assert float(m.group(1)) <= EXPOSURE_LIMITS.get(unit, 2.0), p.stdout[-4000:]
+
+
 def test_systemd_analyze_verify_catches_a_broken_unit(verify_root, tmp_path):
     """The check above can fail: a typo'd key and a missing binary are reported."""
     if SYSTEMD_ANALYZE is None:
