@@ -30,9 +30,11 @@ def test_lateral_60kmh_stays_in_lane_after_the_bank():
 
 @pytest.mark.parametrize("kind", ["longitudinal", "lateral"])
 def test_same_seed_same_metrics(kind):
-    a = simulate(S.build(kind, 60.0, duration=40.0), seed=5).metrics
-    b = simulate(S.build(kind, 60.0, duration=40.0), seed=5).metrics
-    c = simulate(S.build(kind, 60.0, duration=40.0), seed=6).metrics
+    # hold_on_overrun=False: a garbage-collection pause inside a controller step
+    # must not turn into a held command in a test process full of objects.
+    a = simulate(S.build(kind, 60.0, duration=40.0), seed=5, hold_on_overrun=False).metrics
+    b = simulate(S.build(kind, 60.0, duration=40.0), seed=5, hold_on_overrun=False).metrics
+    c = simulate(S.build(kind, 60.0, duration=40.0), seed=6, hold_on_overrun=False).metrics
     timing = {"tE_ms", "tE_p99_ms", "overruns"}
     strip = lambda m: {k: v for k, v in m.items() if k not in timing}
     assert strip(a) == strip(b)
