@@ -31,6 +31,7 @@ import msgspec
 from msgspec import Meta
 
 from wavedrive.common import keys as keys_mod
+from wavedrive.vehicle.vesc.mapping import VescConfig  # msgspec-only module: a cheap import
 
 
 class ConfigError(ValueError):
@@ -96,7 +97,9 @@ class NetworkConfig(_Section):
 class VehicleConfig(_Section):
     """The vehicle process.
 
-    ``backend``: ``sim`` (the 3-DOF plant in real time) or ``vesc``.
+    ``backend``: ``sim`` (the 3-DOF plant in real time), ``vesc`` (a VESC on
+    the ``[vesc]`` section's serial port) or ``vesc-emulator`` (the VESC
+    backend against an emulated VESC on a pty, in this process).
     ``preset``: vehicle parameter preset ``full`` or ``scale``.
     ``rate_hz``: control rate (the paper's 20 ms period is 50 Hz).
     ``link_timeout_s``: forward-wave age after which the vehicle brakes to a
@@ -111,7 +114,7 @@ class VehicleConfig(_Section):
     ``state_rate_hz``: state telemetry rate (at most ``rate_hz``).
     """
 
-    backend: Literal["sim", "vesc"] = "sim"
+    backend: Literal["sim", "vesc", "vesc-emulator"] = "sim"
     preset: Literal["full", "scale"] = "full"
     rate_hz: Annotated[float, Meta(gt=0, le=1000)] = 50.0
     link_timeout_s: Annotated[float, Meta(gt=0, le=60)] = 0.5
@@ -186,8 +189,8 @@ class OperatorConfig(_Section):
     speed_kmh: Annotated[float, Meta(ge=0, le=300)] = 60.0
     headless: bool = False
     preset: Literal["full", "scale"] = "full"
-    window_width: Annotated[int, Meta(ge=64, le=8192)] = 960
-    window_height: Annotated[int, Meta(ge=64, le=8192)] = 600
+    window_width: Annotated[int, Meta(ge=64, le=8192)] = 640
+    window_height: Annotated[int, Meta(ge=64, le=8192)] = 480
     max_force_n: Annotated[float, Meta(ge=0, le=1e6)] = 0.0
     max_brake_n: Annotated[float, Meta(ge=0, le=1e6)] = 0.0
     rate_hz: Annotated[float, Meta(gt=0, le=1000)] = 50.0
@@ -204,7 +207,9 @@ class DashboardConfig(_Section):
     ``rerun+http://127.0.0.1:9876/proxy``); ``spawn`` a local native viewer;
     ``web`` serve a web viewer from this machine on ``web_bind`` (loopback by
     default), HTTP port ``web_port``, gRPC port ``grpc_port``; ``save`` an
-    .rrd file; ``raw`` the raw message log (`wavedrive.common.rawlog`).
+    .rrd file; ``raw_log`` the raw message log (`wavedrive.common.rawlog`);
+    in both, ``{time}`` becomes the start time (a restarted service starts a
+    new file) and missing directories are created.
     ``extra_keys``: key expressions subscribed besides the vehicle's own tree
     (netem statistics; any MessagePack map is logged field by field).
     ``flush_hz``: how often buffered rows are sent (`rr.send_columns`; each
@@ -223,7 +228,7 @@ class DashboardConfig(_Section):
     web_port: Annotated[int, Meta(ge=0, le=65535)] = 9090
     grpc_port: Annotated[int, Meta(ge=0, le=65535)] = 9876
     save: str = ""
-    raw: str = ""
+    raw_log: str = ""
     extra_keys: list[KeyExpr] = msgspec.field(default_factory=lambda: ["wavedrive-netem/stats/**"])
     flush_hz: Annotated[float, Meta(gt=0, le=100)] = 5.0
     camera_fps: Annotated[float, Meta(gt=0, le=240)] = 15.0
@@ -245,6 +250,8 @@ class Config(_Section):
     camera: CameraConfig = CameraConfig()
     operator: OperatorConfig = OperatorConfig()
     dashboard: DashboardConfig = DashboardConfig()
+    #: the VESC backend: serial port, drivetrain, steering map (vehicle/vesc/mapping.py)
+    vesc: VescConfig = VescConfig()
 
     def keys(self) -> keys_mod.Keys:
         """The publish/subscribe keys this configuration selects."""

@@ -28,6 +28,7 @@ Entity paths (`PATHS` lists the scalar ones)::
     plots/wave/stored         Scalars [J-equiv.]: energy in flight E_in - E_out
     plots/wave/power_in, power_out  Scalars [W-equiv.]: x_l.y_l and x_f.y_f
     plots/operator/F_l, ddelta_l    Scalars: the leader's command x_l
+    plots/input/steer, throttle, brake  Scalars: the operator's raw device readings (live only)
     delay_histogram/forward, backward   BarChart: counts per delay bin
     events/mode               TextLog: mode changes and status events
     netem/<key>/<field>       Scalars: every numeric field of netem statistics
@@ -37,7 +38,10 @@ Timelines: ``vehicle_time`` (the vehicle's clock, seconds since its process
 started; the simulator's t), ``receive_time`` (the dashboard's clock at
 arrival, seconds since it started; the simulator's t), and
 ``scenario_time`` (seconds since the first arming, the simulator's t), so
-runs from both worlds line up on one axis.
+runs from both worlds line up on one axis. Messages that do not come from
+the vehicle (operator inputs, netem statistics) carry no vehicle time; they
+are placed on ``vehicle_time`` and ``scenario_time`` by their arrival
+relative to the newest vehicle state's arrival.
 
 Analytics: the rerun viewer binary collects usage analytics unless it is
 disabled by its configuration (``rerun analytics disable``) or the ``CI``
@@ -81,6 +85,9 @@ P_IN = "plots/wave/power_in"
 P_OUT = "plots/wave/power_out"
 F_L = "plots/operator/F_l"
 DD_L = "plots/operator/ddelta_l"
+STEER = "plots/input/steer"
+THROTTLE = "plots/input/throttle"
+BRAKE = "plots/input/brake"
 HIST_FWD = "delay_histogram/forward"
 HIST_BACK = "delay_histogram/backward"
 EVENTS = "events/mode"
@@ -89,6 +96,8 @@ INFO = "info/run"
 
 #: Every scalar series both writers produce.
 PATHS = (V, V_D, E_LAT, E_YAW, F_C, DELTA_C, DELAY_FWD, DELAY_BACK, E_STORED, P_IN, P_OUT, F_L, DD_L)
+#: Series only live telemetry has (the simulator's driver has no device).
+LIVE_ONLY = (STEER, THROTTLE, BRAKE, "camera/image")
 
 #: Series colours (RGB) and names, set once as static SeriesLines.
 _STYLE = {
@@ -98,6 +107,7 @@ _STYLE = {
     DELAY_FWD: ((31, 119, 180), "forward T1"), DELAY_BACK: ((255, 127, 14), "backward T2"),
     E_STORED: ((44, 160, 44), "stored"), P_IN: ((31, 119, 180), "power in"), P_OUT: ((214, 39, 40), "power out"),
     F_L: ((148, 103, 189), "F_l"), DD_L: ((140, 86, 75), "δ̇_l"),
+    STEER: ((31, 119, 180), "steer"), THROTTLE: ((44, 160, 44), "throttle"), BRAKE: ((214, 39, 40), "brake"),
 }
 
 
@@ -140,7 +150,8 @@ def blueprint():
                 rrb.TextLogView(origin="events", name="mode events"),
                 rrb.TimeSeriesView(origin="netem", name="netem"),
                 rrb.TimeSeriesView(origin="plots/operator", name="operator x_l"),
-                row_shares=[2, 2, 1, 1],
+                rrb.TimeSeriesView(origin="plots/input", name="operator device [-1, 1]"),
+                row_shares=[2, 2, 1, 1, 1],
             ),
             column_shares=[2, 3, 2],
         ),
@@ -301,6 +312,9 @@ class TelemetryLogger:
         self._row(F_L, times, m.F_l)
         self._row(DD_L, times, m.ddelta_l)
         self._row(P_IN, times, m.P_in)
+        self._row(STEER, times, m.steer)
+        self._row(THROTTLE, times, m.throttle)
+        self._row(BRAKE, times, m.brake)
         if m.delay_back_ms >= 0:
             self._row(DELAY_BACK, times, m.delay_back_ms)
             self._hist(self.hist_back, m.delay_back_ms)

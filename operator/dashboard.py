@@ -53,7 +53,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--web-port", type=int, metavar="PORT", help="web viewer HTTP port (dashboard.web_port, default 9090)")
     g.add_argument("--grpc-port", type=int, metavar="PORT", help="gRPC port of a spawned or web viewer (dashboard.grpc_port, default 9876)")
     g.add_argument("--save", metavar="FILE.rrd", help="write the session to this rerun file (dashboard.save)")
-    g.add_argument("--raw", metavar="FILE", help="write every received message to this raw log (dashboard.raw)")
+    g.add_argument("--raw", metavar="FILE", help="write every received message to this raw log (dashboard.raw_log)")
     g.add_argument("--scenario", metavar="NAME", help="scenario whose lanes and target path the top-down view shows (overrides vehicle.scenario)")
     g.add_argument("--speed", type=float, metavar="KMH", help="scenario speed [km/h] (overrides vehicle.speed_kmh)")
     g.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S seconds (0: until SIGTERM/SIGINT)")
@@ -74,10 +74,11 @@ def config_from_args(args: argparse.Namespace) -> tuple[config.Config, list[str]
     args.connect = zen or None
     cfg = config.from_args(args)
     d: dict = {}
-    for name in ("web_bind", "web_port", "grpc_port", "save", "raw"):
+    for name, key in (("web_bind", "web_bind"), ("web_port", "web_port"), ("grpc_port", "grpc_port"), ("save", "save"),
+                      ("raw", "raw_log")):
         v = getattr(args, name, None)
         if v is not None:
-            d[name] = v
+            d[key] = v
     if args.spawn:
         d["spawn"] = True
     if args.web:
@@ -135,6 +136,18 @@ def _viewer_env() -> dict:
     env = viewer_env()
     env.setdefault("RUST_LOG", "warn")
     return env
+
+
+def output_path(path: str, now: float | None = None) -> str:
+    """An output file name: ``{time}`` becomes the local start time
+    (YYYYmmdd-HHMMSS), so a service restarted with the same configuration
+    starts a new file instead of overwriting the last one; missing parent
+    directories are created."""
+    out = path.replace("{time}", time.strftime("%Y%m%d-%H%M%S", time.localtime(now)))
+    parent = os.path.dirname(out)
+    if parent:
+        os.makedirs(parent, exist_ok=True)
+    return out
 
 
 def _wait_port(host: str, port: int, timeout: float) -> bool:
@@ -254,9 +267,11 @@ def main(cfg: config.Config, viewers: list[str], *, duration_s: float = 0.0, sum
     from wavedrive.common import sdnotify
 
     d = cfg.dashboard
-    if not (d.save or d.raw or d.spawn or d.web or viewers):
+    if not (d.save or d.raw_log or d.spawn or d.web or viewers):
         raise ValueError("nothing to do: give at least one of --save FILE.rrd, --raw FILE, --spawn, --web, --connect rerun+http://...")
     stop = stop or bus_mod.StopFlag()
+    save = output_path(d.save) if d.save else ""
+    raw_path = output_path(d.raw_log) if d.raw_log else ""
     if d.nice:
         try:
             os.nice(d.nice)  # yield the CPU to control loops on the same host
@@ -268,14 +283,14 @@ def main(cfg: config.Config, viewers: list[str], *, duration_s: float = 0.0, sum
     dash = None
     notifier = sdnotify.Notifier()
     try:
-        if d.save or d.spawn or d.web or viewers:
+        if save or d.spawn or d.web or viewers:
             import rerun as rr
 
             from wavedrive.common import rrlog
 
             sinks = []
-            if d.save:
-                sinks.append(rr.FileSink(d.save))
+            if save:
+                sinks.append(rr.FileSink(save))
             for url in viewers:
                 sinks.append(rr.GrpcSink(url))
             if d.spawn or d.web:
@@ -301,10 +316,10 @@ def main(cfg: config.Config, viewers: list[str], *, duration_s: float = 0.0, sum
             rrlog.log_static(rec, scenario, info={"vehicle_id": cfg.vehicle_id, "scenario": cfg.vehicle.scenario,
                                                   "speed_kmh": cfg.vehicle.speed_kmh, "controller": cfg.controller.name,
                                                   "preset": cfg.vehicle.preset, "subscribe_prefix": cfg.network.subscribe_prefix})
-        if d.raw:
+        if raw_path:
             from wavedrive.common.rawlog import RawWriter
 
-            raw = RawWriter(d.raw, {"t0_ns": time.monotonic_ns(), "vehicle_id": cfg.vehicle_id, "source": "wavedrive dashboard"})
+            raw = RawWriter(raw_path, {"t0_ns": time.monotonic_ns(), "vehicle_id": cfg.vehicle_id, "source": "wavedrive dashboard"})
         with bus_mod.ZenohBus(cfg.network) as bus:
             dash = Dashboard(cfg, bus, rec, raw)
             notifier.ready(f"dashboard {cfg.vehicle_id}")
@@ -341,6 +356,7 @@ def main(cfg: config.Config, viewers: list[str], *, duration_s: float = 0.0, sum
                     p.wait()
     if dash is not None and summary_path:
         summ = dash.summary(time.monotonic() - t_wall0, time.process_time() - t_cpu0)
+        summ["rrd"], summ["raw_log"] = save or None, raw_path or None
         text = json.dumps(summ)
         if summary_path == "-":
             print(text, flush=True)

@@ -44,7 +44,7 @@ def demo(tmp_path_factory):
     return {"rrd": rrd, "raw": raw, "result": result, "env": env, "tmp": tmp, "content": rrlog.read_rrd(str(rrd))}
 
 
-LIVE_PATHS = {*rrlog.PATHS, rrlog.CAMERA, rrlog.CAR, rrlog.PATH, rrlog.DESIRED, rrlog.DESIRED_POINT, rrlog.LANES,
+LIVE_PATHS = {*rrlog.PATHS, *rrlog.LIVE_ONLY, rrlog.CAR, rrlog.PATH, rrlog.DESIRED, rrlog.DESIRED_POINT, rrlog.LANES,
               rrlog.TARGET, rrlog.HIST_FWD, rrlog.HIST_BACK, rrlog.EVENTS, rrlog.INFO}
 
 
@@ -143,7 +143,7 @@ def test_sim_rrd_has_the_live_entity_paths(demo, tmp_path):
                         "--rrd", str(rrd), "--json"], capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
     sim = rrlog.read_rrd(str(rrd))
-    live = set(demo["content"]) - {rrlog.CAMERA}  # the simulator has no camera
+    live = set(demo["content"]) - set(rrlog.LIVE_ONLY)  # the simulator has no camera and no input device
     assert live <= set(sim), live - set(sim)
     assert np.allclose(sim[rrlog.DELAY_FWD]["scalars"], 100.0) and np.allclose(sim[rrlog.DELAY_BACK]["scalars"], 40.0)
     v = sim[rrlog.V]["scalars"]

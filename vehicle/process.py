@@ -320,7 +320,8 @@ def _clean(x: float) -> float:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     config.add_common_arguments(p)
-    p.add_argument("--backend", choices=("sim", "vesc"), help="actuator backend (overrides vehicle.backend)")
+    p.add_argument("--backend", choices=("sim", "vesc", "vesc-emulator"), help="actuator backend (overrides vehicle.backend)")
+    p.add_argument("--serial", metavar="PORT", help="vesc backend: the VESC's serial device (overrides vesc.port)")
     p.add_argument("--preset", choices=("full", "scale"), help="vehicle parameters (overrides vehicle.preset)")
     p.add_argument("--controller", metavar="NAME", help="tracking controller (overrides controller.name)")
     p.add_argument("--scenario", metavar="NAME", help="scenario: its road for the synthetic camera, its start and disturbances for the sim plant (overrides vehicle.scenario)")
@@ -330,13 +331,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S seconds (0: run until SIGTERM/SIGINT)")
     p.add_argument("--summary", metavar="FILE", help="write a JSON summary here at exit ('-': stdout)")
     p.add_argument("--initial-speed", type=float, default=None, metavar="M/S", help="sim backend: start driving straight at this speed")
+    p.add_argument("--safe-stop", action="store_true", help="one shot: put the actuators in their safe state (brake, servo centred) and exit; no Zenoh session (systemd runs this after the service stops or fails)")
 
 
 def config_from_args(args: argparse.Namespace) -> config.Config:
     cfg = config.from_args(args)
-    patch: dict = {"vehicle": {}, "camera": {}, "controller": {}}
+    patch: dict = {"vehicle": {}, "camera": {}, "controller": {}, "vesc": {}}
     if args.backend:
         patch["vehicle"]["backend"] = args.backend
+    if args.serial:
+        patch["vesc"]["port"] = args.serial
     if args.preset:
         patch["vehicle"]["preset"] = args.preset
     if args.scenario:
@@ -414,6 +418,8 @@ def main(cfg: config.Config, *, duration_s: float = 0.0, summary_path: str | Non
             kwargs["state"] = (0.0, 0.0, 0.0, float(v0), 0.0, 0.0, 0.0)
         kwargs["paused"] = scenario is not None and cfg.vehicle.scenario_plant
         kwargs["clock"] = clock
+    elif cfg.vehicle.backend in ("vesc", "vesc-emulator"):
+        kwargs["cfg"] = cfg.vesc
     backend = make_backend(cfg.vehicle.backend, params, **kwargs)
     core = make_core(cfg, params)
     period_ns = int(round(1e9 / cfg.vehicle.rate_hz))
@@ -494,12 +500,45 @@ def main(cfg: config.Config, *, duration_s: float = 0.0, summary_path: str | Non
     return 0
 
 
+def safe_stop_once(cfg: config.Config) -> int:
+    """`wavedrive vehicle --safe-stop`: open the configured actuator backend,
+    call its ``safe_stop()`` (brake, servo centred), close it, exit.
+
+    systemd runs it after the vehicle service has stopped for any reason
+    (``ExecStopPost=``, so also after a crash or a watchdog kill, before the
+    restart) and once more when the service has failed for good
+    (``OnFailure=wavedrive-vehicle-safe.service``). No Zenoh session is
+    opened: it must work with the network down. Returns 0 when the safe
+    state was commanded, 1 when the backend could not be opened.
+    """
+    from wavedrive.common.params import preset
+    from wavedrive.vehicle.backend import make_backend
+
+    name = cfg.vehicle.backend
+    try:
+        backend = make_backend(name, preset(cfg.vehicle.preset))
+    except Exception as e:  # a missing port, a missing build: say so, and let systemd record the failure
+        print(f"wavedrive vehicle --safe-stop: cannot open backend {name!r}: {e}", file=sys.stderr)
+        return 1
+    try:
+        backend.safe_stop()
+    finally:
+        backend.close()
+    if name == "sim":
+        print("wavedrive vehicle --safe-stop: backend 'sim' drives no hardware; nothing to stop", flush=True)
+    else:
+        print(f"wavedrive vehicle --safe-stop: backend {name!r}: brake applied, steering centred", flush=True)
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         cfg = config_from_args(args)
     except config.ConfigError as e:
         print(f"wavedrive vehicle: {e}", file=sys.stderr)
         return 2
+    if args.safe_stop:
+        return safe_stop_once(cfg)
     stop = bus_mod.StopFlag()
     bus_mod.install_signal_handlers(stop)
     try:
