@@ -160,14 +160,6 @@ def blueprint():
     )
 
 
-def car_outline(x: float, y: float, yaw: float, length: float = 4.5, width: float = 1.8) -> list[list[float]]:
-    """A closed rectangle [m] around the CG at (x, y), heading ``yaw`` [rad]."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    hl, hw = length / 2, width / 2
-    pts = [(hl, hw), (hl, -hw), (-hl, -hw), (-hl, hw), (hl, hw), (hl + 0.6 * hl, 0.0), (hl, -hw)]
-    return [[x + c * px - s * py, y + s * px + c * py] for px, py in pts]
-
-
 def log_static(rec, scenario=None, *, x_range: tuple[float, float] = (-20.0, 1200.0), info: dict | None = None,
                car_size: tuple[float, float] = (4.5, 1.8)) -> None:
     """Track geometry, series styles and run information, logged once as static."""
@@ -175,6 +167,9 @@ def log_static(rec, scenario=None, *, x_range: tuple[float, float] = (-20.0, 120
 
     for path, (color, name) in _STYLE.items():
         rec.log(path, rr.SeriesLines(colors=[color], names=[name], widths=[1.5]), static=True)
+    # Styles of the batched top-down rows (`send_poses`), once.
+    rec.log(CAR, rr.LineStrips2D.from_fields(colors=[(230, 60, 60)], radii=[0.06]), static=True)
+    rec.log(DESIRED_POINT, rr.Points2D.from_fields(colors=[(60, 200, 60)], radii=[0.3]), static=True)
     if scenario is not None:
         lines = scenario.lane_lines(*x_range)
         rec.log(LANES, rr.LineStrips2D(lines, colors=[(200, 200, 200)], radii=[0.08]), static=True)
@@ -192,6 +187,32 @@ def log_static(rec, scenario=None, *, x_range: tuple[float, float] = (-20.0, 120
 
 def _time_columns(rr, times: dict[str, np.ndarray]) -> list:
     return [rr.TimeColumn(name, duration=np.asarray(v, dtype=np.float64)) for name, v in times.items()]
+
+
+def car_outlines(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, length: float = 4.5, width: float = 1.8) -> np.ndarray:
+    """Closed outlines (a rectangle with a nose) of a ``length`` x ``width`` [m]
+    car around CGs (x, y) with headings ``yaw`` [rad]: shape (n, 7, 2) [m]."""
+    hl, hw = length / 2, width / 2
+    px = np.array([hl, hl, -hl, -hl, hl, 1.6 * hl, hl])
+    py = np.array([hw, -hw, -hw, hw, hw, 0.0, -hw])
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    return np.stack([x[:, None] + c * px - s * py, y[:, None] + s * px + c * py], axis=-1)
+
+
+def send_poses(rec, times: dict[str, np.ndarray], x, y, yaw, xd, yd, car_size: tuple[float, float] = (4.5, 1.8)) -> None:
+    """The car's outline and the desired point, one row per pose, in two
+    `send_columns` calls (building one LineStrips2D per row costs ~1 ms)."""
+    import rerun as rr
+
+    x, y, yaw = (np.asarray(a, dtype=np.float64) for a in (x, y, yaw))
+    n = len(x)
+    if n == 0:
+        return
+    idx = _time_columns(rr, times)
+    outlines = car_outlines(x, y, yaw, *car_size)
+    rec.send_columns(CAR, indexes=idx, columns=rr.LineStrips2D.columns(strips=list(outlines)).partition([1] * n))
+    pts = np.column_stack([np.asarray(xd, dtype=np.float64), np.asarray(yd, dtype=np.float64)])
+    rec.send_columns(DESIRED_POINT, indexes=idx, columns=rr.Points2D.columns(positions=pts).partition([1] * n))
 
 
 class _Series:
@@ -231,6 +252,7 @@ class TelemetryLogger:
         self.desired: list[list[float]] = []
         self._path_dirty = False
         self.hist_period_ns = int(histogram_period_s * 1e9)
+        self.poses: list[tuple] = []  # (vt, rt, st, x, y, yaw, x_ref, y_ref), sent in `flush`
         self._last_hist_ns: int | None = None
         self.edges = np.linspace(0.0, histogram_max_ms, histogram_bins + 1)
         self.hist_fwd = np.zeros(histogram_bins, dtype=np.int64)
@@ -358,9 +380,7 @@ class TelemetryLogger:
         self.path.append([s.x, s.y])
         self.desired.append([s.x_ref, s.y_ref])
         self._path_dirty = True
-        self._set_time(times)
-        self.rec.log(CAR, rr.LineStrips2D([car_outline(s.x, s.y, s.yaw, *self.car_size)], colors=[(230, 60, 60)], radii=[0.06]))
-        self.rec.log(DESIRED_POINT, rr.Points2D([[s.x_ref, s.y_ref]], colors=[(60, 200, 60)], radii=[0.3]))
+        self.poses.append((*times, s.x, s.y, s.yaw, s.x_ref, s.y_ref))
 
     # --- batching -----------------------------------------------------------------
 
@@ -383,6 +403,15 @@ class TelemetryLogger:
                 times = {TIMELINES[i]: b[:, i] for i in names}
                 self.rec.send_columns(path, indexes=_time_columns(rr, times), columns=rr.Scalars.columns(scalars=b[:, 3]))
                 n += len(b)
+        if self.poses:
+            a = np.asarray(self.poses, dtype=np.float64)
+            self.poses = []
+            has_s = ~np.isnan(a[:, 2])
+            for mask, names in ((has_s, (0, 1, 2)), (~has_s, (0, 1))):
+                if mask.any():
+                    b = a[mask]
+                    send_poses(self.rec, {TIMELINES[i]: b[:, i] for i in names}, b[:, 3], b[:, 4], b[:, 5], b[:, 6],
+                               b[:, 7], self.car_size)
         hist_due = self._hist_dirty and (now_ns is None or self._last_hist_ns is None
                                          or now_ns - self._last_hist_ns >= self.hist_period_ns)
         if (self._path_dirty or hist_due) and self.state_anchor is not None:
@@ -451,10 +480,9 @@ def log_sim_result(rec, res, *, histogram_max_ms: float = 400.0, histogram_bins:
     idx = _time_columns(rr, {name: t for name in TIMELINES})
     for path, values in cols.items():
         rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)))
-    # The car's pose at 10 Hz; the path strips in segments of ``segment_s``, as the
-    # live logger writes them (the blueprint shows every segment up to the cursor).
+    # The car's pose every period; the path strips in segments of ``segment_s``, as
+    # the live logger writes them (the blueprint shows every segment up to the cursor).
     dt = float(t[1] - t[0]) if n > 1 else 0.02
-    step = max(1, int(round(0.1 / dt)))
     seg = max(1, int(round(segment_s / dt)))
     last = 0
 
@@ -468,13 +496,11 @@ def log_sim_result(rec, res, *, histogram_max_ms: float = 400.0, histogram_bins:
         rec.log(PATH, rr.LineStrips2D([np.column_stack([tr["X"][sl], tr["Y"][sl]])], colors=[(230, 60, 60)], radii=[0.05]))
         rec.log(DESIRED, rr.LineStrips2D([np.column_stack([tr["Xd"][sl], tr["Yd"][sl]])], colors=[(60, 200, 60)], radii=[0.04]))
 
-    for k in range(0, n, step):
+    send_poses(rec, {name: t for name in TIMELINES}, tr["X"], tr["Y"], tr["psi"], tr["Xd"], tr["Yd"])
+    for k in range(seg, n, seg):
         at(k)
-        rec.log(CAR, rr.LineStrips2D([car_outline(float(tr["X"][k]), float(tr["Y"][k]), float(tr["psi"][k]))], colors=[(230, 60, 60)], radii=[0.06]))
-        rec.log(DESIRED_POINT, rr.Points2D([[float(tr["Xd"][k]), float(tr["Yd"][k])]], colors=[(60, 200, 60)], radii=[0.3]))
-        if k - last >= seg:
-            segment(last, k)
-            last = k
+        segment(last, k)
+        last = k
     at(n - 1)
     if n - 1 > last:
         segment(last, n - 1)

@@ -281,6 +281,7 @@ def main(cfg: config.Config, viewers: list[str], *, duration_s: float = 0.0, sum
     rec = raw = None
     t_wall0, t_cpu0 = time.monotonic(), time.process_time()
     dash = None
+    t_ready = (time.monotonic(), time.process_time())
     notifier = sdnotify.Notifier()
     try:
         if save or d.spawn or d.web or viewers:
@@ -324,6 +325,7 @@ def main(cfg: config.Config, viewers: list[str], *, duration_s: float = 0.0, sum
             dash = Dashboard(cfg, bus, rec, raw)
             notifier.ready(f"dashboard {cfg.vehicle_id}")
             print(f"wavedrive dashboard: ready, subscribed to {', '.join(dash.key_exprs)}", file=sys.stderr, flush=True)
+            t_ready = (time.monotonic(), time.process_time())
             if ready_file:
                 with open(ready_file, "w") as f:
                     f.write(str(os.getpid()))
@@ -357,6 +359,9 @@ def main(cfg: config.Config, viewers: list[str], *, duration_s: float = 0.0, sum
     if dash is not None and summary_path:
         summ = dash.summary(time.monotonic() - t_wall0, time.process_time() - t_cpu0)
         summ["rrd"], summ["raw_log"] = save or None, raw_path or None
+        # Steady state, without start-up (imports, session, viewer start).
+        run_wall, run_cpu = time.monotonic() - t_ready[0], time.process_time() - t_ready[1]
+        summ["running_cpu_fraction"] = round(run_cpu / run_wall, 4) if run_wall > 0 else None
         text = json.dumps(summ)
         if summary_path == "-":
             print(text, flush=True)
