@@ -44,6 +44,15 @@ def demo(tmp_path_factory):
     return {"rrd": rrd, "raw": raw, "result": result, "env": env, "tmp": tmp, "content": rrlog.read_rrd(str(rrd))}
 
 
+def _verify(path) -> None:
+    """rerun's own check that every row is a well-formed archetype (blueprint included)."""
+    from wavedrive.operator.dashboard import rerun_executable
+
+    p = subprocess.run([rerun_executable(), "rrd", "verify", str(path)], env=rrlog.viewer_env(), capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 0 and "verified without error" in p.stdout + p.stderr, p.stdout + p.stderr
+
+
 LIVE_PATHS = {*rrlog.PATHS, *rrlog.LIVE_ONLY, rrlog.CAR, rrlog.PATH, rrlog.DESIRED, rrlog.DESIRED_POINT, rrlog.LANES,
               rrlog.TARGET, rrlog.HIST_FWD, rrlog.HIST_BACK, rrlog.EVENTS, rrlog.INFO}
 
@@ -56,6 +65,7 @@ def test_headless_demo_writes_an_rrd_with_the_dashboard_paths(demo):
     missing = LIVE_PATHS - set(content)
     assert not missing, missing
     assert RrdReader(str(demo["rrd"])).blueprints(), "the blueprint is saved with the recording"
+    _verify(demo["rrd"])
     # Static geometry once, as static; telemetry on both timelines.
     for path in (rrlog.LANES, rrlog.TARGET, rrlog.INFO):
         assert content[path]["static"] and content[path]["rows"] == 1, path
@@ -142,6 +152,7 @@ def test_sim_rrd_has_the_live_entity_paths(demo, tmp_path):
     p = subprocess.run([*WAVEDRIVE, "sim", "lateral", "--duration", "6", "--delay", "const:100", "--delay-back", "const:40",
                         "--rrd", str(rrd), "--json"], capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
+    _verify(rrd)
     sim = rrlog.read_rrd(str(rrd))
     live = set(demo["content"]) - set(rrlog.LIVE_ONLY)  # the simulator has no camera and no input device
     assert live <= set(sim), live - set(sim)
@@ -170,6 +181,18 @@ def test_raw_reader_stops_at_a_truncated_record_and_rejects_other_files(tmp_path
         rawlog.RawReader(str(other))
     p = subprocess.run([*WAVEDRIVE, "replay", str(other)], capture_output=True, text=True, timeout=30)
     assert p.returncode == 2 and "not a wavedrive raw log" in p.stderr
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--speed", "-1"], "--speed must be"),
+    (["--prefix", "wavedrive"], "expected OLD=NEW"),
+    (["--prefix", "a/*=b"], "key prefix"),
+])
+def test_replay_rejects_bad_arguments(tmp_path, args, message):
+    path = tmp_path / "x.wdraw"
+    rawlog.RawWriter(str(path)).close()
+    p = subprocess.run([*WAVEDRIVE, "replay", str(path), *args], capture_output=True, text=True, timeout=30)
+    assert p.returncode == 2 and message in p.stderr, p.stderr
 
 
 def test_dashboard_refuses_to_run_without_a_sink(child_env):
