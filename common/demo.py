@@ -180,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
             dashboard = dashboard_command(
                 endpoint=ep, listen=f"tcp/127.0.0.1:{_free_port()}", config_path=cfg_path, vehicle_id=args.vehicle_id,
                 save=rrd, raw=args.raw, spawn=not headless and not args.web, web=args.web, summary=dash_summary,
-                scenario=args.scenario, speed_kmh=args.speed, ready_file=ready)
+                scenario=args.scenario, speed_kmh=args.speed, ready_file=ready, preset=args.preset)
         interrupted = False
         old_int = signal.getsignal(signal.SIGINT)
         old_term = signal.getsignal(signal.SIGTERM)

@@ -29,10 +29,12 @@ Entity paths (`PATHS` lists the scalar ones)::
     plots/wave/power_in, power_out  Scalars [W-equiv.]: x_l.y_l and x_f.y_f
     plots/operator/F_l, ddelta_l    Scalars: the leader's command x_l
     plots/input/steer, throttle, brake  Scalars: the operator's raw device readings (live only)
+    plots/timing/controller   Scalars [us]: the tracking controller's step time t_E
+    plots/timing/link_age     Scalars [ms]: age of the newest forward wave at the vehicle (live only)
     delay_histogram/forward, backward   BarChart: counts per delay bin
     events/mode               TextLog: mode changes and status events
     netem/<key>/<field>       Scalars: every numeric field of netem statistics
-    info/run                  TextDocument, static: scenario and parameters
+    info/run                  TextDocument, static: scenario, settings and vehicle parameters
 
 Timelines: ``vehicle_time`` (the vehicle's clock, seconds since its process
 started; the simulator's t), ``receive_time`` (the dashboard's clock at
@@ -88,6 +90,8 @@ DD_L = "plots/operator/ddelta_l"
 STEER = "plots/input/steer"
 THROTTLE = "plots/input/throttle"
 BRAKE = "plots/input/brake"
+CTRL_US = "plots/timing/controller"
+LINK_AGE = "plots/timing/link_age"
 HIST_FWD = "delay_histogram/forward"
 HIST_BACK = "delay_histogram/backward"
 EVENTS = "events/mode"
@@ -95,9 +99,9 @@ NETEM = "netem"
 INFO = "info/run"
 
 #: Every scalar series both writers produce.
-PATHS = (V, V_D, E_LAT, E_YAW, F_C, DELTA_C, DELAY_FWD, DELAY_BACK, E_STORED, P_IN, P_OUT, F_L, DD_L)
+PATHS = (V, V_D, E_LAT, E_YAW, F_C, DELTA_C, DELAY_FWD, DELAY_BACK, E_STORED, P_IN, P_OUT, F_L, DD_L, CTRL_US)
 #: Series only live telemetry has (the simulator's driver has no device).
-LIVE_ONLY = (STEER, THROTTLE, BRAKE, "camera/image")
+LIVE_ONLY = (STEER, THROTTLE, BRAKE, LINK_AGE, "camera/image")
 
 #: Series colours (RGB) and names, set once as static SeriesLines.
 _STYLE = {
@@ -107,6 +111,7 @@ _STYLE = {
     DELAY_FWD: ((31, 119, 180), "forward T1"), DELAY_BACK: ((255, 127, 14), "backward T2"),
     E_STORED: ((44, 160, 44), "stored"), P_IN: ((31, 119, 180), "power in"), P_OUT: ((214, 39, 40), "power out"),
     F_L: ((148, 103, 189), "F_l"), DD_L: ((140, 86, 75), "δ̇_l"),
+    CTRL_US: ((127, 127, 127), "controller t_E [us]"), LINK_AGE: ((188, 189, 34), "link age [ms]"),
     STEER: ((31, 119, 180), "steer"), THROTTLE: ((44, 160, 44), "throttle"), BRAKE: ((214, 39, 40), "brake"),
 }
 
@@ -151,7 +156,8 @@ def blueprint():
                 rrb.TimeSeriesView(origin="netem", name="netem"),
                 rrb.TimeSeriesView(origin="plots/operator", name="operator x_l"),
                 rrb.TimeSeriesView(origin="plots/input", name="operator device [-1, 1]"),
-                row_shares=[2, 2, 1, 1, 1],
+                rrb.TimeSeriesView(origin="plots/timing", name="controller t_E [us], link age [ms]"),
+                row_shares=[2, 2, 1, 1, 1, 1],
             ),
             column_shares=[2, 3, 2],
         ),
@@ -321,6 +327,9 @@ class TelemetryLogger:
         self._row(F_C, times, s.F_cmd)
         self._row(DELTA_C, times, s.delta_cmd)
         self._row(P_OUT, times, s.P_out)
+        self._row(CTRL_US, times, s.controller_us)
+        if s.link_age_ms >= 0:
+            self._row(LINK_AGE, times, s.link_age_ms)
         if s.delay_fwd_ms >= 0:
             self._row(DELAY_FWD, times, s.delay_fwd_ms)
             self._hist(self.hist_fwd, s.delay_fwd_ms)
@@ -462,9 +471,19 @@ def log_sim_result(rec, res, *, histogram_max_ms: float = 400.0, histogram_bins:
     """
     import rerun as rr
 
+    import dataclasses
+
+    from wavedrive.common.params import preset
+
     tr, t = res.traces, np.asarray(res.t, dtype=np.float64)
     n = len(t)
+    try:
+        params = preset(str(res.metrics.get("preset", "full")))
+    except (KeyError, ValueError):
+        params = preset("full")
+    info = {**(info or {}), "params": dataclasses.asdict(params)}
     log_static(rec, res.scenario, x_range=(-20.0, float(np.max(tr["X"])) + 50.0 if n else 1200.0), info=info)
+    car = (params.length, params.width)
     if n == 0:
         return
     psid = tr["psid"]
@@ -475,7 +494,7 @@ def log_sim_result(rec, res, *, histogram_max_ms: float = 400.0, histogram_bins:
     cols = {
         V: tr["v"], V_D: tr["vd"], E_LAT: e_lat, E_YAW: e_yaw, F_C: tr["F_c"], DELTA_C: tr["delta_c"],
         DELAY_FWD: tr["T1"] * 1000.0, DELAY_BACK: tr["T2"] * 1000.0, E_STORED: tr["E_in"] - tr["E_out"],
-        P_IN: tr["P_in"], P_OUT: tr["P_out"], F_L: tr["F_l"], DD_L: tr["dd_l"],
+        P_IN: tr["P_in"], P_OUT: tr["P_out"], F_L: tr["F_l"], DD_L: tr["dd_l"], CTRL_US: tr["tE_us"],
     }
     idx = _time_columns(rr, {name: t for name in TIMELINES})
     for path, values in cols.items():
@@ -496,7 +515,7 @@ def log_sim_result(rec, res, *, histogram_max_ms: float = 400.0, histogram_bins:
         rec.log(PATH, rr.LineStrips2D([np.column_stack([tr["X"][sl], tr["Y"][sl]])], colors=[(230, 60, 60)], radii=[0.05]))
         rec.log(DESIRED, rr.LineStrips2D([np.column_stack([tr["Xd"][sl], tr["Yd"][sl]])], colors=[(60, 200, 60)], radii=[0.04]))
 
-    send_poses(rec, {name: t for name in TIMELINES}, tr["X"], tr["Y"], tr["psi"], tr["Xd"], tr["Yd"])
+    send_poses(rec, {name: t for name in TIMELINES}, tr["X"], tr["Y"], tr["psi"], tr["Xd"], tr["Yd"], car)
     for k in range(seg, n, seg):
         at(k)
         segment(last, k)

@@ -56,6 +56,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--raw", metavar="FILE", help="write every received message to this raw log (dashboard.raw_log)")
     g.add_argument("--scenario", metavar="NAME", help="scenario whose lanes and target path the top-down view shows (overrides vehicle.scenario)")
     g.add_argument("--speed", type=float, metavar="KMH", help="scenario speed [km/h] (overrides vehicle.speed_kmh)")
+    g.add_argument("--preset", choices=("full", "scale"), help="vehicle parameters: the car's size in the top-down view (overrides vehicle.preset)")
     g.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S seconds (0: until SIGTERM/SIGINT)")
     g.add_argument("--summary", metavar="FILE", help="write a JSON summary here at exit ('-': stdout)")
     g.add_argument("--ready-file", metavar="FILE", help="create this file once subscribed (for supervisors such as `wavedrive demo`)")
@@ -88,6 +89,8 @@ def config_from_args(args: argparse.Namespace) -> tuple[config.Config, list[str]
         patch["vehicle"] = {"scenario": args.scenario}
     if args.speed is not None:
         patch.setdefault("vehicle", {})["speed_kmh"] = args.speed
+    if args.preset:
+        patch.setdefault("vehicle", {})["preset"] = args.preset
     if patch:
         cfg = config.merge(cfg, patch, source="command line")
     if cfg.dashboard.connect:
@@ -167,7 +170,8 @@ class Dashboard:
     """Receive -> raw log -> decode -> rerun. ``rec``: a RecordingStream or None
     (raw log only); ``raw``: a `RawWriter` or None; ``clock``: monotonic ns."""
 
-    def __init__(self, cfg: config.Config, bus, rec, raw, clock=time.monotonic_ns) -> None:
+    def __init__(self, cfg: config.Config, bus, rec, raw, clock=time.monotonic_ns,
+                 car_size: tuple[float, float] = (4.5, 1.8)) -> None:
         from wavedrive.common import bus as bus_mod
         from wavedrive.common import wire
 
@@ -180,7 +184,7 @@ class Dashboard:
             from wavedrive.common import rrlog
 
             d = cfg.dashboard
-            self.logger = rrlog.TelemetryLogger(rec, self.t0, camera_fps=d.camera_fps,
+            self.logger = rrlog.TelemetryLogger(rec, self.t0, camera_fps=d.camera_fps, car_size=car_size,
                                                 histogram_max_ms=d.histogram_max_ms, histogram_bins=d.histogram_bins)
         self.received = 0
         self.rejected = 0
@@ -279,6 +283,7 @@ def main(cfg: config.Config, viewers: list[str], *, duration_s: float = 0.0, sum
             pass
     children: list[subprocess.Popen] = []
     rec = raw = None
+    car_size = (4.5, 1.8)
     t_wall0, t_cpu0 = time.monotonic(), time.process_time()
     dash = None
     t_ready = (time.monotonic(), time.process_time())
@@ -314,15 +319,22 @@ def main(cfg: config.Config, viewers: list[str], *, duration_s: float = 0.0, sum
                 scenario = build(cfg.vehicle.scenario, cfg.vehicle.speed_kmh)
             except ValueError:
                 scenario = None
+            import dataclasses
+
+            from wavedrive.common.params import preset
+
+            params = preset(cfg.vehicle.preset)
+            car_size = (params.length, params.width)
             rrlog.log_static(rec, scenario, info={"vehicle_id": cfg.vehicle_id, "scenario": cfg.vehicle.scenario,
                                                   "speed_kmh": cfg.vehicle.speed_kmh, "controller": cfg.controller.name,
-                                                  "preset": cfg.vehicle.preset, "subscribe_prefix": cfg.network.subscribe_prefix})
+                                                  "preset": cfg.vehicle.preset, "subscribe_prefix": cfg.network.subscribe_prefix,
+                                                  "params": dataclasses.asdict(params)})
         if raw_path:
             from wavedrive.common.rawlog import RawWriter
 
             raw = RawWriter(raw_path, {"t0_ns": time.monotonic_ns(), "vehicle_id": cfg.vehicle_id, "source": "wavedrive dashboard"})
         with bus_mod.ZenohBus(cfg.network) as bus:
-            dash = Dashboard(cfg, bus, rec, raw)
+            dash = Dashboard(cfg, bus, rec, raw, car_size=car_size)
             notifier.ready(f"dashboard {cfg.vehicle_id}")
             print(f"wavedrive dashboard: ready, subscribed to {', '.join(dash.key_exprs)}", file=sys.stderr, flush=True)
             t_ready = (time.monotonic(), time.process_time())
@@ -375,6 +387,7 @@ def command(*, endpoint: str | None = None, config_path: str | None = None, vehi
             save: str | None = None, raw: str | None = None, spawn: bool = False, web: bool = False,
             duration: float = 0.0, summary: str | None = None, listen: str | None = None,
             scenario: str | None = None, speed_kmh: float | None = None, ready_file: str | None = None,
+            preset: str | None = None,
             extra: list[str] | None = None) -> list[str]:
     """The command line of a dashboard process (for `wavedrive demo` and the
     live experiment: start it with ``subprocess.Popen(command(...))``, wait
@@ -397,6 +410,8 @@ def command(*, endpoint: str | None = None, config_path: str | None = None, vehi
         argv += ["--speed", str(speed_kmh)]
     if ready_file:
         argv += ["--ready-file", ready_file]
+    if preset:
+        argv += ["--preset", preset]
     if save:
         argv += ["--save", save]
     if raw:
