@@ -356,8 +356,12 @@ def main(cfg: config.Config, viewers: list[str], *, duration_s: float = 0.0, sum
         if rec is not None:
             try:
                 rec.flush(timeout_sec=5.0)
-            finally:
+            except Exception as e:  # e.g. a viewer that went away: the files still get closed below
+                print(f"wavedrive dashboard: {e}", file=sys.stderr)
+            try:
                 rec.disconnect()  # closes the file sink: the .rrd gets its footer
+            except Exception as e:
+                print(f"wavedrive dashboard: closing the recording: {e}", file=sys.stderr)
         if raw is not None:
             raw.close()
         for p in children:
