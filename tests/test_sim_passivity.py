@@ -39,10 +39,11 @@ def test_strategy_none_and_no_loss_keep_the_previous_trajectories(monkeypatch):
 
     # A virtual step timer (1 µs per read): no overrun hold on a loaded machine.
     ticks = itertools.count(0, 1000)
-    monkeypatch.setattr(sim.time, "perf_counter_ns", lambda: next(ticks))
+    monkeypatch.setattr(sim.time, "thread_time_ns", lambda: next(ticks))
     sc = S.build("longitudinal", 60.0, duration=8.0)
     a = simulate(sc, seed=3)
     b = simulate(sc, seed=3, loss="none", passivity="none")
+    assert a.metrics["overruns"] == b.metrics["overruns"] == 0
     assert (a.traces["v"] == b.traces["v"]).all()
     assert b.metrics["passivity_corrections"] == 0
     # Loss draws come from their own stream: the realized delays are unchanged.
