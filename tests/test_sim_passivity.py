@@ -92,3 +92,36 @@ def test_experiment_passivity_smoke(tmp_path, monkeypatch, capsys):
     assert (tmp_path / "energy_lateral.png").stat().st_size > 10_000
     assert (tmp_path / "tracking_lateral.png").stat().st_size > 10_000
     assert "[2/2]" in capsys.readouterr().out
+
+
+def _readme_commands():
+    import pathlib
+    import re
+    import shlex
+
+    text = (pathlib.Path(__file__).resolve().parent.parent / "README.md").read_text()
+    part = text.split("## Passivity under jitter and loss", 1)[1].split("\n## ", 1)[0]
+    block = re.findall(r"```sh\n(.*?)```", part, re.S)[0]
+    return [shlex.split(line.split("#", 1)[0])[1:] for line in block.splitlines() if line.startswith("wavedrive ")]
+
+
+def test_readme_passivity_sim_command():
+    cmds = _readme_commands()
+    assert [c[0] for c in cmds] == ["sim", "experiment"]
+    r = _cli(*cmds[0])
+    assert r.returncode == 0, r.stderr
+    m = json.loads(r.stdout)
+    assert m["passivity"] == "tdpa" and m["passivity_violations"] == 0 and m["lost"] > 0
+
+
+@pytest.mark.slow
+def test_readme_passivity_study_command(tmp_path):
+    cmd = _readme_commands()[1]
+    out = tmp_path / "passivity"
+    r = subprocess.run([sys.executable, "-m", "wavedrive.common.cli", *cmd[:-1], str(out)],
+                       capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = json.loads((out / "results.json").read_text())["rows"]
+    assert len(rows) == 42
+    assert all(r["violations"] == 0 for r in rows if r["strategy"] != "none")
+    assert any(r["violations"] > 0 for r in rows if r["strategy"] == "none")

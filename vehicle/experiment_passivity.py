@@ -53,6 +53,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--strategies", default=",".join(STRATEGIES), help=f"comma-separated (default {','.join(STRATEGIES)})")
 
 
+def _warm_up() -> None:
+    """Pool initializer: one short run, so that no study run pays a fresh process's first
+    controller steps (lazy library set-up can overrun the period once and change the run)."""
+    from wavedrive.common import scenario as S
+    from wavedrive.vehicle.sim import simulate
+
+    simulate(S.build("lateral", 60.0, duration=1.0), record=False)
+
+
 def run_one(job: dict) -> dict:
     """One simulation (runs in a worker process); returns metrics and, if asked, the traces as lists."""
     from wavedrive.common import scenario as S
@@ -231,13 +240,13 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     results = []
     print(f"passivity study: {len(jobs)} runs on {workers} process(es)", flush=True)
-    with mp.get_context("spawn").Pool(workers) as pool:
+    with mp.get_context("spawn").Pool(workers, initializer=_warm_up) as pool:
         for i, r in enumerate(pool.imap_unordered(run_one, jobs), 1):
             results.append(r)
             m = r["metrics"]
             print(f"  [{i}/{len(jobs)}] {r['scenario']:<12} {r['condition']:<17} {r['strategy']:<9} seed {r['seed']}: "
                   f"S_min ch1 {m['energy_min_J_ch'][0]:.3g} J, ch2 {m['energy_min_J_ch'][1]:.3g}, {m['passivity_violations']} violations, "
-                  f"{m['passivity_corrections']} corrections", flush=True)
+                  f"{m['passivity_corrections']} corrections" + (f", {m['overruns']} overruns" if m["overruns"] else ""), flush=True)
     elapsed = time.monotonic() - t0
     order = {(sc, c, s): i for i, (sc, c, s) in enumerate((sc, c, s) for sc in SCENARIOS for c in CONDITIONS for s in strategies)}
     rows = sorted(summarize(results), key=lambda r: order[(r["scenario"], r["condition"], r["strategy"])])
