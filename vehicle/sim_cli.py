@@ -85,8 +85,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"  after  the disturbance: settling t2 = {s(m['t2_s'])}, max deviation {h}2 = {m[key2]:.2f} {unit}")
     print(f"  controller step t_E: median {m['tE_ms'] * 1000:.1f} us, p99 {m['tE_p99_ms'] * 1000:.1f} us; overruns {m['overruns']}")
     print(f"  realized delay p50: forward {m['delay_fwd_ms_p50']:.1f} ms, backward {m['delay_back_ms_p50']:.1f} ms; "
-          f"wave channel energy min {m['wave_energy_min_J']:.1f} J")
+          f"wave energy balance from t = 0 min {m['wave_energy_min_J']:.1f} J")
+    e1, e2 = m["energy_min_J_ch"]
     print(f"  loss {m['loss']} / {m['loss_back']} ({m['lost']} lost); passivity {m['passivity']}: "
-          f"channel energy min {m['energy_min_J']:.1f} J, {m['passivity_violations']} violations, "
-          f"{m['passivity_corrections']} corrections dissipating {m['passivity_dissipated_J']:.1f} J")
+          f"channel balance (with initial storage) min {e1:.3g} / {e2:.3g} J, {m['passivity_violations']} violations, "
+          f"{m['passivity_corrections']} corrections dissipating {m['passivity_dissipated_J']:.3g} J")
     return 0
