@@ -99,6 +99,21 @@ PAPER = {
 PAPER_TE_MS = {"rbfn": 0.03, "pid": 0.02, "lqr": 0.12, "mpc": 2.0, "nmpc": 40.0}
 
 
+def _smoke_plan() -> list[dict]:
+    """One real run per table (RBFN, and direct where the table compares with it): for the test suite."""
+    jobs = [{"table": "ad_vel_all", "kind": "longitudinal", "speed": 60.0, "controller": "rbfn", "figure": True},
+            {"table": "ad_lateral_all", "kind": "lateral", "speed": 60.0, "controller": "rbfn", "figure": True},
+            {"table": "ad_vdelay", "kind": "longitudinal", "speed": 60.0, "controller": "rbfn", "fwd_ms": 300},
+            {"table": "ad_ldelay", "kind": "lateral", "speed": 60.0, "controller": "rbfn", "fwd_ms": 300},
+            {"table": "ad_serve", "kind": "dlc", "speed": 100.0, "controller": "rbfn", "figure": True}]
+    for direct in (False, True):
+        jobs.append({"table": "ad_ex_vel_all", "kind": "speed_hold", "speed": 1.0, "outside": True, "direct": direct,
+                     "latency": "default", "seed": 0, "preset": "scale", "figure": True})
+        jobs.append({"table": "ad_ex_lateral_all", "kind": "lane_stop", "speed": 1.2, "bank": 5.0, "direct": direct,
+                     "latency": "default", "seed": 0, "preset": "scale", "figure": True})
+    return jobs
+
+
 def _plan(quick: bool) -> list[dict]:
     """Every run as a job dict."""
     jobs: list[dict] = []
@@ -197,9 +212,13 @@ def _clean(d: dict) -> dict:
     return o
 
 
-def run_all(quick: bool = False, workers: int = 2, log=print, bench_steps: int | None = None) -> dict:
-    """Run every job in a spawn pool, then the controller bench; return the results document."""
-    jobs = _plan(quick)
+def run_all(quick: bool = False, workers: int = 2, log=print, bench_steps: int | None = None,
+            smoke: bool = False) -> dict:
+    """Run every job in a spawn pool, then the controller bench; return the results document.
+
+    ``smoke``: one run per table (see :func:`_smoke_plan`), for the test suite.
+    """
+    jobs = _smoke_plan() if smoke else _plan(quick)
     n = len(jobs)
     # Longest first (NMPC, long scenarios) so the pool drains evenly.
     order = sorted(range(n), key=lambda i: (jobs[i].get("controller") != "nmpc", jobs[i]["kind"] != "longitudinal"))
@@ -218,13 +237,14 @@ def run_all(quick: bool = False, workers: int = 2, log=print, bench_steps: int |
     log("timing the controllers (bench controllers) ...")
     from wavedrive.vehicle.bench_controllers import bench
 
-    bench_res = bench(steps=bench_steps or (300 if quick else 2000))
+    bench_res = bench(steps=bench_steps or (300 if quick or smoke else 2000))
     doc = {
         "quick": quick,
+        "smoke": smoke,
         "runs": results,
         "bench_controllers": bench_res,
         "wall_s": {"simulations": sims_s, "total": time.perf_counter() - t0},
-        "seeds": {"simulation_tables": [0], "scale_car": list((0,) if quick else SEEDS3)},
+        "seeds": {"simulation_tables": [0], "scale_car": list((0,) if quick or smoke else SEEDS3)},
         "software": _versions(),
         "paper": _json_keys(PAPER),
     }

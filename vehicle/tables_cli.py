@@ -12,6 +12,7 @@ from pathlib import Path
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (tables.md, results.json, *.png)")
     p.add_argument("--quick", action="store_true", help="one speed per table, one seed (CI smoke run)")
+    p.add_argument("--smoke", action="store_true", help="one run per table, short bench (the test suite's smoke run)")
     p.add_argument("--workers", type=int, default=2, help="simulation processes (default 2)")
     p.add_argument("--bench-steps", type=int, default=None, help="steps per controller for t_E (default 2000; 300 with --quick)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
@@ -31,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     t0 = time.perf_counter()
     doc = run_all(quick=args.quick, workers=args.workers, log=lambda s: print(s, flush=True),
-                  bench_steps=args.bench_steps)
+                  bench_steps=args.bench_steps, smoke=args.smoke)
     figs = [] if args.no_figures else write_figures(doc, out)
     doc["figures"] = figs
     doc["wall_s"]["total"] = time.perf_counter() - t0

@@ -4,7 +4,7 @@ Design models (``models.py``): the lateral path-coordinate error model
 (Rajamani 2012 eq. 2.45) E2 = [e2, ė2, e3, ė3] and the longitudinal [e1, ė1]
 double integrator with linearised drag, both discretised with a zero-order
 hold at the control period and at each speed of a grid (the model depends on
-v_x). At each grid speed the gain is K = (R + BᵀPB)⁻¹ BᵀPA with P the
+v_x; full preset every 0.5 m/s, computed on first use and cached). At each grid speed the gain is K = (R + BᵀPB)⁻¹ BᵀPA with P the
 stabilising solution of the discrete algebraic Riccati equation
 (``scipy.linalg.solve_discrete_are``). At run time the gain of the nearest grid
 speed is used (gain scheduling on the measured v_x)::
@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy.linalg import solve_discrete_are
@@ -90,37 +91,42 @@ def dlqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np
     return K, P
 
 
+@lru_cache(maxsize=4096)
+def design_at(params: VehicleParams, dt: float, w: LqrWeights, v: float):
+    """(K_long (2,), K_lat (4,), P_long, P_lat) at grid speed v.
+
+    Pure; computed on first use and cached per process (a DARE costs ~1-10 ms, so
+    a full 87-speed table at construction would cost seconds on every run, while a
+    run visits only a few grid speeds).
+    """
+    Ad, Bd, _ = lateral_dt(params, v, dt)
+    Kl, Pl = dlqr(Ad, Bd, w.Q_lat(), w.R_lat())
+    Ad, Bd = longitudinal_dt(params, v, dt)
+    Ko, Po = dlqr(Ad, Bd, w.Q_long(), w.R_long(params))
+    return (float(Ko[0, 0]), float(Ko[0, 1])), tuple(float(k) for k in Kl[0]), Po, Pl
+
+
 class LqrController:
     """Gain-scheduled discrete LQR for both axes behind the common step interface."""
 
     name = "lqr"
 
     def __init__(self, params: VehicleParams, dt: float = 0.02, weights: LqrWeights | None = None) -> None:
-        self.p, self.dt = params, dt
+        self.p, self.dt = params, float(dt)
         self.w = weights or default_weights(params)
         self.grid = speed_grid(params)
-        Ql, Rl = self.w.Q_lat(), self.w.R_lat()
-        Qo, Ro = self.w.Q_long(), self.w.R_long(params)
-        self.K_lat: list[tuple[float, float, float, float]] = []
-        self.K_long: list[tuple[float, float]] = []
-        self.P_lat: list[np.ndarray] = []
-        self.P_long: list[np.ndarray] = []
-        for v in self.grid:
-            Ad, Bd, _ = lateral_dt(params, float(v), dt)
-            K, P = dlqr(Ad, Bd, Ql, Rl)
-            self.K_lat.append(tuple(float(k) for k in K[0]))
-            self.P_lat.append(P)
-            Ad, Bd = longitudinal_dt(params, float(v), dt)
-            K, P = dlqr(Ad, Bd, Qo, Ro)
-            self.K_long.append((float(K[0, 0]), float(K[0, 1])))
-            self.P_long.append(P)
+
+    def design(self, i: int):
+        """(K_long, K_lat, P_long, P_lat) at grid index i."""
+        return design_at(self.p, self.dt, self.w, float(self.grid[i]))
 
     def init_state(self) -> None:
         return None
 
     def gains(self, vx: float) -> tuple[tuple[float, float], tuple[float, float, float, float]]:
-        i = grid_index(self.grid, vx)
-        return self.K_long[i], self.K_lat[i]
+        """The gains of the grid speed nearest to vx."""
+        d = design_at(self.p, self.dt, self.w, float(self.grid[grid_index(self.grid, vx)]))
+        return d[0], d[1]
 
     def step(self, state: None, ref: Reference, meas: Measurement) -> tuple[None, Command]:
         p = self.p

@@ -5,11 +5,12 @@ longitudinal [e1, ė1] (drag linearised at v_x, nominal resistance fed
 forward) and lateral Rajamani error model [e2, ė2, e3, ė3] with the known
 affine curve term B1 δ_d + B2 r_d, both discretised with a zero-order hold at
 the prediction step T_p and evaluated at the measured v_x (precomputed on a
-speed grid, nearest grid speed at run time). Inputs u = [F - F_ff, δ - δ_d]
+speed grid, nearest grid speed at run time, computed on first use and cached). Inputs u = [F - F_ff, δ - δ_d]
 with F_ff = M a_xd + F_res,nom(v_xd). The desired trajectory is extrapolated
 over the horizon at constant a_xd and r_d (its future depends on the operator,
 which the vehicle cannot know).
 
+The force moves are scaled to units of M g inside the QP (conditioning).
 Problem at each period (control horizon N_c = 2: u_k = u_1 for k >= 1)::
 
     min  Σ_{k=0}^{N-1} (x_kᵀ Q x_k + u_kᵀ R u_k) + x_Nᵀ P x_N
@@ -21,23 +22,26 @@ prediction step, so with N_c = N and no active bound the first move equals the
 LQR gain (the unit test checks this). The horizon is condensed to the four free
 moves (a dense 4x4 Hessian, block-diagonal in the two axes) and handed to OSQP
 as a sparse problem, warm-started from the previous solution; bounds are box
-constraints. Tuning: T_p was chosen by a sweep over 0.02, 0.05 and 0.1 s on the
-nominal 60 km/h scenarios (IAE of e2: 0.031, 0.047, 0.080 m·s; of ė1: 2.0e-5,
-2.0e-5, 2.5e-5 m); T_p = 0.02 s (the control period, a 0.2 s horizon) is best:
-the error model has no preview of the operator's future commands, so a longer
-horizon only predicts further along an extrapolated reference. The weights are
-the LQR's, so the two model-based baselines compare like with like.
+constraints. Tuning: T_p was chosen by a sweep over 0.02, 0.04, 0.05 and 0.1 s
+on the nominal (disturbance-free) scenarios at 15, 60 and 120 km/h (IAE of e2 at
+60 km/h: 0.018, 0.033, 0.040, 0.076 m·s). T_p = 0.02 s tracks best at 15 and 60
+km/h but its 0.2 s horizon, with the moves held from the second on (N_c = 2),
+is unstable in the 120 km/h lane change (steering oscillates to the limits);
+T_p = 0.04 s (a 0.4 s horizon) is the shortest step that is stable at every
+speed, so it is the one used. The weights are the LQR's, so the two
+model-based baselines compare like with like.
 """
 
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from wavedrive.common.params import VehicleParams
+from wavedrive.common.params import G, VehicleParams
 from wavedrive.common.signals import Command, Measurement, Reference
 from wavedrive.vehicle.controllers.base import saturate, tracking_errors
 from wavedrive.vehicle.controllers.lqr import LqrWeights, default_weights, dlqr
@@ -84,6 +88,29 @@ def condensed(A, B, E, Q, R, P, N, Nc):
     return 0.5 * (H + H.T), Fx, Fw
 
 
+@lru_cache(maxsize=4096)
+def design_at(params: VehicleParams, N: int, Nc: int, pred_dt: float, w: LqrWeights, v: float):
+    """Condensed QP data (H, Fx_long, Fx_lat, Fw_lat, Px) at grid speed v (pure; cached on first use)."""
+    Ql, Rl, Qo, Ro = w.Q_lat(), w.R_lat(), w.Q_long(), w.R_long(params)
+    A, B = longitudinal_dt(params, v, pred_dt)
+    _, P = dlqr(A, B, Qo, Ro)
+    H1, Fx1, _ = condensed(A, B, None, Qo, Ro, P, N, Nc)
+    # The force moves are solved in units of M g (an O(1) variable, like δ in rad): z_F = u_F / (M g).
+    Fs = params.m * G
+    H1, Fx1 = H1 * Fs * Fs, Fx1 * Fs
+    A, B, E = lateral_dt(params, v, pred_dt)
+    _, P = dlqr(A, B, Ql, Rl)
+    H2, Fx2, Fw2 = condensed(A, B, E, Ql, Rl, P, N, Nc)
+    H = np.zeros((2 * Nc, 2 * Nc))
+    H[:Nc, :Nc] = H1
+    H[Nc:, Nc:] = H2
+    # OSQP keeps P's sparsity pattern (upper triangle, CSC): two dense blocks at every speed.
+    Px = sp.csc_matrix(np.triu(H)).data
+    if len(Px) != Nc * (Nc + 1):
+        raise ValueError("MPC Hessian sparsity is not two dense blocks")
+    return H, Fx1, Fx2, Fw2, Px
+
+
 class MpcState:
     __slots__ = ("solver", "grid_i", "z", "status", "iters")
 
@@ -101,36 +128,16 @@ class MpcController:
     name = "mpc"
 
     def __init__(self, params: VehicleParams, dt: float = 0.02, N: int = 10, Nc: int = 2,
-                 pred_dt: float = 0.02, weights: LqrWeights | None = None, affine: bool = True) -> None:
+                 pred_dt: float = 0.04, weights: LqrWeights | None = None, affine: bool = True) -> None:
         if not (1 <= Nc <= N):
             raise ValueError(f"MPC needs 1 <= Nc <= N, got N={N}, Nc={Nc}")
         self.p, self.dt, self.N, self.Nc, self.Ts, self.affine = params, dt, N, Nc, pred_dt, affine
-        w = weights or default_weights(params)
+        self.w = weights or default_weights(params)
         self.grid = speed_grid(params)
-        Ql, Rl, Qo, Ro = w.Q_lat(), w.R_lat(), w.Q_long(), w.R_long(params)
-        self.H: list[np.ndarray] = []
-        self.Fx_long: list[np.ndarray] = []
-        self.Fx_lat: list[np.ndarray] = []
-        self.Fw_lat: list[np.ndarray] = []
-        for v in self.grid:
-            A, B = longitudinal_dt(params, float(v), pred_dt)
-            _, P = dlqr(A, B, Qo, Ro)
-            H1, Fx1, _ = condensed(A, B, None, Qo, Ro, P, N, Nc)
-            A, B, E = lateral_dt(params, float(v), pred_dt)
-            _, P = dlqr(A, B, Ql, Rl)
-            H2, Fx2, Fw2 = condensed(A, B, E, Ql, Rl, P, N, Nc)
-            H = np.zeros((2 * Nc, 2 * Nc))
-            H[:Nc, :Nc] = H1
-            H[Nc:, Nc:] = H2
-            self.H.append(H)
-            self.Fx_long.append(Fx1)
-            self.Fx_lat.append(Fx2)
-            self.Fw_lat.append(Fw2)
         self.nz = 2 * Nc
-        # OSQP keeps P's sparsity pattern (upper triangle, CSC): the same two dense blocks at every speed.
-        self.Px = [sp.csc_matrix(np.triu(H)).data for H in self.H]
-        if len({len(x) for x in self.Px}) != 1:
-            raise ValueError("MPC Hessian sparsity changes across the speed grid")
+
+    def design(self, i: int):
+        return design_at(self.p, self.N, self.Nc, float(self.Ts), self.w, float(self.grid[i]))
 
     def init_state(self) -> MpcState:
         """A fresh state with the OSQP workspace already set up (setup takes milliseconds; a step must not)."""
@@ -142,7 +149,7 @@ class MpcController:
         return st
 
     def _setup(self, st: MpcState, i: int, q, l, u) -> None:
-        P = sp.csc_matrix(np.triu(self.H[i]))
+        P = sp.csc_matrix(np.triu(self.design(i)[0]))
         A = sp.identity(self.nz, format="csc")
         s = osqp.OSQP()
         s.setup(P, q, A, l, u, verbose=False, warm_starting=True, polishing=False,
@@ -156,20 +163,22 @@ class MpcController:
         x1 = np.array([e1, de1])
         x2 = np.array([e2, de2, e3, de3])
         F_ff = p.m * ref.a_xd + nominal_resistance(p, ref.v_xd)
+        _, Fx_long, Fx_lat, Fw_lat, Px = self.design(i)
         q = np.empty(self.nz)
-        q[:Nc] = self.Fx_long[i] @ x1
-        q[Nc:] = self.Fx_lat[i] @ x2
+        q[:Nc] = Fx_long @ x1
+        q[Nc:] = Fx_lat @ x2
         if self.affine:
-            q[Nc:] += self.Fw_lat[i] @ np.array([ref.delta_d, ref.r_d])
+            q[Nc:] += Fw_lat @ np.array([ref.delta_d, ref.r_d])
         kF = 2.0 / (1.0 + math.cos(meas.delta))
         l = np.empty(self.nz)
         u = np.empty(self.nz)
-        l[:Nc], u[:Nc] = p.F_min / kF - F_ff, p.F_max / kF - F_ff
+        Fs = p.m * G
+        l[:Nc], u[:Nc] = (p.F_min / kF - F_ff) / Fs, (p.F_max / kF - F_ff) / Fs
         l[Nc:], u[Nc:] = -p.delta_max - ref.delta_d, p.delta_max - ref.delta_d
         if not np.all(np.isfinite(q)):
             return state, Command(0.0, 0.0)
         if i != state.grid_i:
-            state.solver.update(q=q, l=l, u=u, Px=self.Px[i])
+            state.solver.update(q=q, l=l, u=u, Px=Px)
         else:
             state.solver.update(q=q, l=l, u=u)
         state.grid_i = i
@@ -180,6 +189,6 @@ class MpcController:
         if z is None or not np.all(np.isfinite(z)):
             z = np.clip(state.z, l, u)  # keep the last plan, within the new bounds
         state.z = z
-        F = kF * (F_ff + float(z[0]))
+        F = kF * (F_ff + p.m * G * float(z[0]))
         delta = ref.delta_d + float(z[Nc])
         return state, saturate(p, F, delta)

@@ -6,7 +6,7 @@ resistance and still-air drag, first-order steering actuator) with nominal
 parameters and without the unmodelled disturbances (no slope, wind or bank;
 the steering-rate limit is left out because it is not differentiable).
 State [X, Y, ψ, v_x, v_y, r, δ], inputs [F, δ_c], integrated by RK4 with 2
-substeps per prediction step T_p = 0.02 s (horizon 0.2 s, the linear MPC's
+substeps per prediction step T_p = 0.04 s (horizon 0.4 s, the linear MPC's
 choice, see ``mpc.py``).
 
 The desired trajectory is extrapolated over the horizon from the trajectory
@@ -92,7 +92,7 @@ class NmpcController:
     name = "nmpc"
 
     def __init__(self, params: VehicleParams, dt: float = 0.02, N: int = 10, Nc: int = 2,
-                 pred_dt: float = 0.02, substeps: int = 2, solver: str = "ipopt",
+                 pred_dt: float = 0.04, substeps: int = 2, solver: str = "ipopt",
                  weights: LqrWeights | None = None) -> None:
         import casadi as ca
 

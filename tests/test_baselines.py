@@ -1,0 +1,215 @@
+"""Baseline controllers (PID, LQR, MPC, NMPC), the DLC scenario, and the reproduction command."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy.linalg import solve_discrete_are
+from scipy.signal import cont2discrete
+
+from wavedrive.common import scenario as S
+from wavedrive.common.lateral import error_model
+from wavedrive.common.params import preset
+from wavedrive.common.signals import Measurement, Reference
+from wavedrive.vehicle.controllers import make, names
+from wavedrive.vehicle.sim import simulate
+
+FULL = preset("full")
+ALL = ["rbfn", "pid", "lqr", "mpc", "nmpc", "nmpc-sqp"]
+
+
+def test_every_baseline_is_registered():
+    assert set(ALL) <= set(names())
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_every_controller_tracks_the_nominal_case(name):
+    # Longitudinal: the speed step from 54 to 60 km/h, no disturbance.
+    lo = simulate(S.longitudinal(60.0, disturbance=False, duration=10.0), controller=name, hold_on_overrun=False)
+    tr = lo.traces
+    assert np.all(np.isfinite(tr["v"]))
+    assert abs(tr["v"][-1] - 60.0 / 3.6) * 3.6 < 0.6, "speed not within 0.6 km/h of the target after 8 s"
+    assert np.abs(tr["tde1"][50:]).max() < 0.3, "speed tracking error vs the desired trajectory above 0.3 m/s"
+    # Lateral: the 3.5 m lane change within 3 s at 60 km/h, no bank.
+    la = simulate(S.lateral(60.0, disturbance=False, duration=10.0), controller=name, hold_on_overrun=False)
+    tr = la.traces
+    assert abs(tr["Y"][-1] - 3.5) < 0.05, "not in the target lane (+-5 cm) 5 s after the lane change"
+    assert np.abs(tr["te2"]).max() < 0.3, "lateral error vs the desired trajectory above 0.3 m"
+    assert np.abs(tr["delta"]).max() < FULL.delta_max  # never pinned at the steering limit
+
+
+def test_rbfn_settles_after_the_disturbance_and_pid_too():
+    """Both recover from the slope + wind step (t2 finite, deviation bounded)."""
+    for name in ("rbfn", "pid"):
+        m = simulate(S.longitudinal(60.0, duration=45.0), controller=name, hold_on_overrun=False).metrics
+        assert m["t2_s"] is not None and m["t2_s"] < 10.0, name
+        assert m["h2_kmh"] < 2.0, name
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "The paper's claim does not hold on this plant: the drive force has no actuator lag and the speed is "
+    "measured without noise, so the Ziegler-Nichols + IAE-tuned PID is nearly deadbeat (t2 = 0, h2 0.08 km/h "
+    "vs RBFN 1.7 s, 0.58 km/h). Strict: if this ever passes, the disagreement in the README is stale."))
+def test_rbfn_post_disturbance_settling_beats_pid():
+    rb = simulate(S.longitudinal(60.0, duration=45.0), controller="rbfn", hold_on_overrun=False).metrics
+    pid = simulate(S.longitudinal(60.0, duration=45.0), controller="pid", hold_on_overrun=False).metrics
+    assert rb["t2_s"] < pid["t2_s"]
+
+
+def test_lqr_gains_match_scipy_dare():
+    ctl = make("lqr", FULL, 0.02)
+    w = ctl.w
+    Q, R = w.Q_lat(), w.R_lat()
+    for v in (5.0, 16.5, 33.0):
+        i = int(np.argmin(np.abs(ctl.grid - v)))
+        vg = float(ctl.grid[i])
+        A, B1, _ = error_model(FULL, vg)
+        Ad, Bd, *_ = cont2discrete((A, B1[:, None], np.eye(4), np.zeros((4, 1))), 0.02, method="zoh")
+        P = solve_discrete_are(Ad, Bd, Q, R)
+        K = np.linalg.solve(R + Bd.T @ P @ Bd, Bd.T @ P @ Ad)[0]
+        np.testing.assert_allclose(ctl.design(i)[1], K, rtol=1e-6, atol=1e-9)
+        assert max(abs(np.linalg.eigvals(Ad - Bd @ K[None, :]))) < 1.0
+
+
+def test_mpc_without_active_constraints_equals_lqr():
+    """Finite horizon, control horizon = horizon, DARE terminal cost, same model/step: first move = LQR."""
+    mpc = make("mpc", FULL, 0.02, N=10, Nc=10, pred_dt=0.02, affine=False)
+    lqr = make("lqr", FULL, 0.02)
+    rng = np.random.default_rng(4)
+    st = mpc.init_state()
+    for _ in range(8):
+        ref = Reference(X_d=0.0, Y_d=0.0, psi_d=0.0, v_d=20.0, v_xd=20.0, a_xd=float(rng.normal(0, 0.1)))
+        meas = Measurement(X=float(rng.normal(0, 0.02)), Y=float(rng.normal(0, 0.02)), psi=float(rng.normal(0, 0.005)),
+                           vx=20.0 + float(rng.normal(0, 0.005)), vy=float(rng.normal(0, 0.01)), r=float(rng.normal(0, 0.005)))
+        st, c1 = mpc.step(st, ref, meas)
+        _, c2 = lqr.step(None, ref, meas)
+        assert abs(c2.delta) < FULL.delta_max and FULL.F_min < c2.F < FULL.F_max  # no active bound
+        assert c1.delta == pytest.approx(c2.delta, rel=1e-4, abs=1e-6)
+        assert c1.F == pytest.approx(c2.F, rel=1e-4, abs=1e-2)
+
+
+def test_mpc_respects_input_bounds_the_lqr_exceeds():
+    mpc = make("mpc", FULL, 0.02)
+    ref = Reference(v_d=20.0, v_xd=20.0)
+    meas = Measurement(Y=3.0, vx=20.0)  # 3 m off: unconstrained LQR would ask far beyond 0.6 rad
+    st = mpc.init_state()
+    st, c = mpc.step(st, ref, meas)
+    assert st.status == "solved"
+    assert abs(c.delta) <= FULL.delta_max + 1e-9
+
+
+@pytest.mark.parametrize("name", ["rbfn", "pid", "lqr", "mpc"])
+def test_runs_are_deterministic_under_their_seed(name):
+    a = simulate(S.lateral(60.0, duration=8.0), controller=name, seed=3, hold_on_overrun=False)
+    b = simulate(S.lateral(60.0, duration=8.0), controller=name, seed=3, hold_on_overrun=False)
+    c = simulate(S.lateral(60.0, duration=8.0), controller=name, seed=4, hold_on_overrun=False)
+    for k in ("X", "Y", "v", "F", "delta"):
+        np.testing.assert_array_equal(a.traces[k], b.traces[k])
+    assert not np.array_equal(a.traces["Y"], c.traces["Y"])  # the seed does reach the delays
+
+
+def test_nmpc_ipopt_and_sqp_solve_the_same_problem():
+    ref = Reference(X_d=0.0, Y_d=0.0, psi_d=0.0, v_d=20.0, v_xd=20.0)
+    meas = Measurement(X=0.3, Y=0.05, psi=0.01, vx=20.1, vy=0.02, r=0.01)
+    cmds = []
+    for name in ("nmpc", "nmpc-sqp"):
+        ctl = make(name, FULL, 0.02)
+        st = ctl.init_state()
+        for _ in range(3):
+            st, c = ctl.step(st, ref, meas)
+        cmds.append(c)
+        assert st.status == "Solve_Succeeded"  # warm-started (a cold first SQP step may hit its iteration cap)
+    assert cmds[0].F == pytest.approx(cmds[1].F, rel=1e-4)
+    assert cmds[0].delta == pytest.approx(cmds[1].delta, rel=1e-4)
+
+
+def test_pid_gains_file_holds_the_zn_procedure_result():
+    from wavedrive.vehicle.controllers.pid import GAINS_FILE, load_gains
+    from wavedrive.vehicle.tuning import ultimate, zn_pid
+
+    data = json.loads(GAINS_FILE.read_text())
+    for axis in ("long", "lat"):
+        Ku, Tu = ultimate(FULL, axis)
+        zn = zn_pid(Ku, Tu)
+        stored = data["presets"]["full"][axis]["zn"]
+        np.testing.assert_allclose([stored["kp"], stored["ki"], stored["kd"]], zn, rtol=1e-6)
+        g = data["presets"]["full"][axis]
+        for k, z in zip(("kp", "ki", "kd"), zn):
+            assert 0 < g[k] <= 2.0 * z * (1 + 1e-9)  # inside the bounded search box
+    g = load_gains("full")
+    assert all(math.isfinite(x) and x > 0 for x in (g.kp_long, g.ki_long, g.kd_long, g.kp_lat, g.ki_lat, g.kd_lat))
+
+
+def test_pid_gains_file_errors_are_clear(tmp_path):
+    from wavedrive.vehicle.controllers.pid import load_gains
+
+    bad = tmp_path / "g.json"
+    bad.write_text('{"presets": {"full": {"long": {"kp": 1}}}}')
+    with pytest.raises(ValueError, match="no complete gains for preset 'full'"):
+        load_gains("full", bad)
+    with pytest.raises(ValueError, match="not found"):
+        load_gains("full", tmp_path / "missing.json")
+
+
+def test_dlc_track_follows_iso_3888_1():
+    w = FULL.width
+    sc = S.dlc(100.0, vehicle_width=w)
+    secs = sc.extra["sections"]
+    a1, b1, y1, w1 = secs["lane1"]
+    a3, b3, y3, w3 = secs["lane3"]
+    a5, b5, y5, w5 = secs["lane5"]
+    assert (b1 - a1, a3 - b1, b3 - a3, a5 - b3, b5 - a5) == pytest.approx((15, 30, 25, 25, 30))
+    assert (w1, w3, w5) == pytest.approx((1.1 * w + 0.25, 1.2 * w + 0.25, 1.3 * w + 0.25))
+    assert y3 - w3 / 2 == pytest.approx(y1 + 3.5)  # lane 3's right border 3.5 m left of lane 1's centre
+    assert y5 - w5 / 2 == pytest.approx(y1 - w1 / 2)  # lane 5 shares lane 1's right border
+    assert len(sc.cones()) == 18 and sc.target_y(a3 + 1) == pytest.approx(y3)
+
+
+def test_dlc_cli_json(capsys):
+    from wavedrive.common.cli import main
+
+    assert main(["sim", "dlc", "--speed", "60", "--controller", "lqr", "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert {"l1_m", "l2_m", "cones_hit"} <= m.keys()
+    assert m["l1_m"] >= 0 and m["l2_m"] >= 0 and 0 <= m["cones_hit"] <= 18
+
+
+def test_dlc_cone_count_sees_a_car_that_goes_straight():
+    from wavedrive.vehicle.sim import dlc_metrics
+
+    sc = S.dlc(60.0, vehicle_width=FULL.width)
+    X = np.linspace(0, 300, 3000)
+    tr = {"X": X, "Y": np.zeros_like(X), "psi": np.zeros_like(X), "delta": np.zeros_like(X), "v": np.full_like(X, 16.7)}
+    m = dlc_metrics(sc, tr)
+    # Straight on: it clears lane 1 and lane 5 (Y = 0 fits both) but hits lane 3's right-border cones.
+    assert m["cones_hit"] == 3
+    assert m["l1_m"] == pytest.approx(sc.extra["sections"]["lane3"][2])
+
+
+def test_scale_lane_stop_metrics_for_a_centred_car():
+    from wavedrive.vehicle.sim import lane_stop_metrics
+
+    sc = S.lane_stop(1.2)
+    tr = {"X": np.array([10.0]), "Y": np.array([0.96]), "psi": np.array([0.0]), "v": np.array([0.0])}
+    m = lane_stop_metrics(sc, tr)
+    assert m["W_l_m"] == pytest.approx(0.325) and m["W_r_m"] == pytest.approx(0.325)
+
+
+def test_tables_smoke_run(tmp_path):
+    from wavedrive.common.cli import main
+
+    out = tmp_path / "t"
+    assert main(["experiment", "tables", "--out", str(out), "--smoke", "--bench-steps", "30"]) == 0
+    text = (out / "tables.md").read_text()
+    for label in ("Tab:ad_vel_all", "Tab:ad_vdelay", "Tab:ad_lateral_all", "Tab:ad_ldelay", "Tab:ad_serve",
+                  "Tab:ad_ex_vel_all", "Tab:ad_ex_lateral_all"):
+        assert label in text
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["software"]["numpy"] and doc["seeds"]["scale_car"] == [0]
+    assert all(r is not None and r["metrics"] for r in doc["runs"])
+    assert set(doc["bench_controllers"]) >= set(ALL)
+    assert doc["bench_controllers"]["rbfn"]["ratio_to_rbfn"] == 1.0
+    assert len(list(out.glob("*.png"))) >= 4
