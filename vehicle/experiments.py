@@ -403,9 +403,44 @@ def write_tables(doc: dict, out: Path) -> str:
         L.append(f"| {name} | {b['median_us']:.1f} | {b['p99_us']:.1f} | {b['ratio_to_rbfn']:.2f} | "
                  f"{_f(PAPER_TE_MS.get(name.split('-')[0]) if name != 'nmpc-sqp' else None)} |")
     L += ["", f"Wall time: simulations {doc['wall_s']['simulations']:.0f} s, total {doc['wall_s']['total']:.0f} s.", ""]
+    L += DISAGREEMENTS
     text = "\n".join(L)
     out.write_text(text)
     return text
+
+
+DISAGREEMENTS = [
+    "## Where this reproduction disagrees with the paper, and why", "",
+    "- **t1 and h1 are the same for every controller.** They are measured against the operator's target speed "
+    "(lane), and before the disturbance the error is set by the operator model (PI driver through the wave "
+    "channel and the trajectory module), not by the tracking controller, which follows the desired trajectory "
+    "within millimetres / mm/s. The paper's spread in t1 cannot come from the tracking controllers alone in this loop.",
+    "- **PID, LQR, MPC and NMPC reject the slope/wind step faster than the RBFN (t2 = 0 s, h2 < 0.2 km/h vs RBFN "
+    "1.7 s / 0.6 km/h).** The plant's drive force has no actuator lag and the speed is measured without noise. The "
+    "Ziegler-Nichols ultimate gain of the speed loop is then set by the 20 ms sample alone (K_u = 2M/dt), and the "
+    "ZN + nominal-IAE search keeps gains near it: a nearly deadbeat speed loop with a large integral. LQR/MPC/NMPC "
+    "feed the nominal resistance forward and are tuned just as stiff. The RBFN's fixed design (ω = 1 rad/s "
+    "outer gains, adaptation gain 15 M²) is slower by construction; we did not retune it. With actuator lag, "
+    "sensor noise or a rate-limited throttle the ordering could change; the plant has none of these.",
+    "- **Lateral: t1 ≈ 5-9 s, not 11-18 s, and t2 ≈ 0.** The bank is handled by the operator model's integral on "
+    "the course error as well as by the controllers, and the band (±0.05 m) is reached soon after the lane change.",
+    "- **ISO 3888-1 at 100 and 130 km/h is not passable** on this plant by any controller or by direct "
+    "teleoperation (see the feasibility note under that table); the paper's l1, l2 < 0.3 m would need about 1.5 g "
+    "(100 km/h) and 2.5 g (130 km/h) of lateral acceleration with our offset convention. At 130 km/h the car "
+    "slides out after the first gate (negative min speed = spun round).",
+    "- **Execution time.** Python on this machine: PID and LQR (2-4 µs) are faster than the RBFN (~17 µs, a 81- "
+    "plus 25-centre Gaussian network); the linear MPC with OSQP is ~2x the RBFN (35-45 µs, a 4-variable condensed "
+    "QP), far below the paper's 2 ms; NMPC with CasADi is 3-16 ms with IPOPT and 1-5 ms with SQP + qrqp, "
+    "below the paper's 40-75 ms (MATLAB) and within the 20 ms period at the median, but its tail (p99) is not. "
+    "The ratios change with the machine's load (this one is shared): see results.json.",
+    "- **Scale car.** With the system, the speed deviation in the lab is 0 because the modelled driver is "
+    "noise-free and the car starts at its speed; outside it stays below 0.1 m/s against the paper's 0.2-0.6. "
+    "Without the system the PI driver's slow integral leaves ~0.3 m/s in the lab and ~1 m/s outside (grade "
+    "profile); the paper's numbers grow with delay, ours hardly do, because the driver model previews further "
+    "when the delay is larger (gains_for_delay). The lane-change baseline here is direct teleoperation of both "
+    "axes; the model driver never crosses the border (W > 0) where the paper's human did at 400-500 ms, 1.2 m/s.",
+    "",
+]
 
 
 def dlc_feasibility_note() -> str:
