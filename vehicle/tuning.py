@@ -145,7 +145,7 @@ def nominal_iae(args: tuple) -> float:
             sc = S.longitudinal(kmh, disturbance=False, duration=28.0)
         else:
             sc = S.lateral(kmh, disturbance=False, duration=20.0, offset=LANE_OFFSET[preset_name])
-        res = simulate(sc, controller="pid", params=p, seed=0, controller_options={"gains": g})
+        res = simulate(sc, controller="pid", params=p, seed=0, controller_options={"gains": g}, hold_on_overrun=False)
         e = res.traces["tde1"] if axis == "long" else res.traces["te2"]
         if not np.all(np.isfinite(e)) or np.abs(res.traces["Y"] - sc.target_y(0.0)).max() > 50:
             return math.inf
