@@ -14,14 +14,15 @@ module's current reference at constant a_xd and δ_d (the kinematic bicycle of
 ``vehicle/trajectory.py``). Cost: the LQR/MPC weights (Bryson, ``lqr.py``) on
 the tracking errors [e1, ė1, e2, ė2, e3, ė3] expressed in the desired frame at
 each predicted step, the input weights on F - F_ff and δ_c - δ_d, and the
-DARE terminal weight of the linear models at the final step, so that NMPC and
-MPC differ only in the prediction model. Control horizon 2: the moves u_0, u_1
+DARE terminal weight of the linear models (at 60 km/h; 1 m/s for the scale
+preset) at the final step, so that NMPC and MPC differ only in the prediction
+model. The force is scaled to units of M g inside the NLP (conditioning). Control horizon 2: the moves u_0, u_1
 are free and u_k = u_1 for k >= 1; single shooting (4 decision variables, box
 bounds at the actuator limits).
 
 Solvers: ``nmpc`` is IPOPT (MUMPS, exact Hessian by CasADi's AD, warm-started
-from the previous solution and its bound multipliers, tol 1e-8, at most 30
-iterations); ``nmpc-sqp`` is CasADi's ``sqpmethod`` with the ``qrqp`` active-set
+from the previous solution and its bound multipliers, μ_init 1e-4, tol 1e-6, at
+most 30 iterations); ``nmpc-sqp`` is CasADi's ``sqpmethod`` with the ``qrqp`` active-set
 QP solver (exact Hessian, at most 10 SQP iterations), warm-started the same
 way. Both solve the same problem; the tables report both.
 """
