@@ -456,7 +456,7 @@ def dlc_feasibility_note() -> str:
         v = kmh / 3.6
         t = 30.0 / v
         a = 4.0 * d / (t * t)  # bang-bang lateral acceleration over section 2
-        parts.append(f"{kmh:g} km/h needs >= {a:.1f} m/s^2")
+        parts.append(f"{kmh:g} km/h: >= {a:.1f} m/s^2")
     vmax = 30.0 / math.sqrt(4.0 * d / (p.mu * G)) * 3.6
     dy = 3.5 + wB / 2.0
     cos_a = [math.pi ** 2 * dy * (k / 3.6) ** 2 / (2.0 * 30.0 ** 2) for k in (100.0, 130.0)]
@@ -464,7 +464,7 @@ def dlc_feasibility_note() -> str:
             f"acceleration of {cos_a[0]:.1f} m/s^2 at 100 km/h and {cos_a[1]:.1f} m/s^2 at 130 km/h. "
             "The best possible path is not much easier: the lateral shift from lane 1 to lane 3 is at least "
             f"{d:.2f} m (centre offset {3.5 + wB / 2:.2f} m less the slack of both lanes for a {w:.1f} m wide car) "
-            "within section 2's 30 m; even a bang-bang lateral acceleration profile needs "
+            "within section 2's 30 m; even a bang-bang lateral acceleration profile needs: "
             + ", ".join(parts) + f", while the tyres give at most mu g = {p.mu * G:.1f} m/s^2 "
             f"(clean passage is possible only below about {vmax:.0f} km/h). The steering limits (0.6 rad, 0.8 rad/s) are not "
             "what binds: 9.8 m/s^2 at 100 km/h needs about 0.04 rad. No controller can pass these gates at 100 or "
