@@ -52,7 +52,7 @@ def test_rbfn_settles_after_the_disturbance_and_pid_too():
 @pytest.mark.xfail(strict=True, reason=(
     "The paper's claim does not hold on this plant: the drive force has no actuator lag and the speed is "
     "measured without noise, so the Ziegler-Nichols + IAE-tuned PID is nearly deadbeat (t2 = 0, h2 0.08 km/h "
-    "vs RBFN 1.7 s, 0.58 km/h). Strict: if this ever passes, the disagreement in the README is stale."))
+    "vs RBFN 1.7 s, 0.58 km/h). Strict: if this ever passes, the disagreement stated in tables.md (experiments.DISAGREEMENTS) is stale."))
 def test_rbfn_post_disturbance_settling_beats_pid():
     rb = simulate(S.longitudinal(60.0, duration=45.0), controller="rbfn", hold_on_overrun=False).metrics
     pid = simulate(S.longitudinal(60.0, duration=45.0), controller="pid", hold_on_overrun=False).metrics
