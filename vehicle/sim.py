@@ -45,6 +45,7 @@ from wavedrive.common.scenario import Scenario
 from wavedrive.common.signals import Command, Measurement
 from wavedrive.operator.core import OperatorCore
 from wavedrive.operator.driver_model import DriverGains, ScriptedDriver, gains_for_delay
+from wavedrive.vehicle.controllers.base import tracking_errors
 from wavedrive.vehicle.core import VehicleCore
 
 DT = 0.02
@@ -121,7 +122,7 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
              seed: int = 0, dt: float = DT, driver_gains: DriverGains | None = None,
              controller_options: dict | None = None, direct: bool = False,
              record: bool = True, loss: str | LossModel = "none", loss_back: str | LossModel | None = None,
-             passivity: str | PassivityConfig = "none") -> SimResult:
+             passivity: str | PassivityConfig = "none", hold_on_overrun: bool = True) -> SimResult:
     """Run one scenario in closed loop and compute its metrics.
 
     ``loss``/``loss_back``: loss specs (common/loss.py) for the forward and backward
@@ -135,7 +136,9 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
 
     ``direct=True`` is direct teleoperation: the operator's commands go straight to
     the actuators (F_c = F_l, δ_c = δ_l, delayed by T1), no wave channel, no tracking
-    controller.
+    controller. ``hold_on_overrun=False`` applies every command however long its
+    step took (the overruns are still counted): a run is then a pure function of
+    its arguments and seed even on a loaded machine.
     """
     p = params or preset("full")
     fwd_model = parse_delay(delay) if isinstance(delay, str) else delay
@@ -158,7 +161,9 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
     bal1, bal2 = BalanceMonitor(op.ch1, veh.ch1), BalanceMonitor(op.ch2, veh.ch2)
     veh.reset(meas0)
     if driver_gains is None:
-        driver_gains = gains_for_delay((fwd_model.median_ms() + back_model.median_ms()) / 1000.0)
+        # A scenario may set the driver's base gains (e.g. the DLC's shorter preview).
+        base = DriverGains(**scenario.extra["driver_gains"]) if "driver_gains" in scenario.extra else None
+        driver_gains = gains_for_delay((fwd_model.median_ms() + back_model.median_ms()) / 1000.0, base)
     driver = ScriptedDriver(scenario, p, dt, driver_gains)
     y0 = (meas0.vx, meas0.r)
     w0 = op.steady_waves(y0)
@@ -170,7 +175,7 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
 
     n = int(round(scenario.duration / dt))
     cols = ("v", "vd", "X", "Y", "psi", "Xd", "Yd", "F", "delta", "e1", "e2", "e3", "tE_us",
-            "v_l", "energy", "F_l", "dd_l", "energy1", "energy2")
+            "v_l", "energy", "F_l", "dd_l", "energy1", "energy2", "te1", "tde1", "te2", "te3")
     tr = {c: np.empty(n) for c in cols} if record else {}
     tE = np.empty(n)
     y_l = y0
@@ -180,6 +185,7 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
     energy_min = 0.0
     rep_seen_f = rep_seen_b = None
     period_ns = dt * 1e9
+    te = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     for k in range(n):
         t = k * dt
         # 1-2. operator
@@ -212,7 +218,11 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
                 cmd = out.cmd
             else:
                 overruns += 1  # zero-order hold on overrun: keep the previous command
+                if not hold_on_overrun:
+                    cmd = out.cmd
             back.send(t, (out.w_f, report(veh.ch1, veh.ch2)))
+            if record:
+                te = tracking_errors(out.ref, meas)
         view.send(t, meas)
         tE[k] = us
         # 4. plant
@@ -239,6 +249,8 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
             tr["energy"][k] = stored
             tr["energy1"][k], tr["energy2"][k] = s1, s2  # with the initial storage
             tr["F_l"][k], tr["dd_l"][k] = x_l
+            # The controller's own tracking errors (zero in direct mode: no reference).
+            tr["te1"][k], tr["tde1"][k], tr["te2"][k], tr["te3"][k] = te[0], te[1], te[2], te[4]
     t_arr = np.arange(n) * dt
     res = SimResult(scenario, "direct" if direct else controller, seed, t_arr, tr)
     res.metrics = scenario_metrics(res) if record else {}
@@ -294,4 +306,64 @@ def scenario_metrics(res: SimResult) -> dict[str, Any]:
             "max_speed_error_kmh": float(np.abs(tr["v"] - sc.speed).max() * 3.6),
             "speed_kmh": sc.speed * 3.6,
         }
+    if sc.kind == "dlc":
+        return dlc_metrics(sc, tr)
+    if sc.kind == "speed_hold":
+        m = t >= sc.t_ref
+        return {"max_speed_dev_ms": float(np.abs(tr["v"][m] - sc.speed).max()), "speed_ms": sc.speed}
+    if sc.kind == "lane_stop":
+        return lane_stop_metrics(sc, tr)
     return {}
+
+
+def lane_stop_metrics(sc: Scenario, tr: dict[str, np.ndarray], p: VehicleParams | None = None) -> dict[str, Any]:
+    """W_l, W_r [m]: distance from the left (right) wheels to the target lane's left (right) border at the end.
+
+    Wheels at the body corners (±w/2 across, +lf / -lr along the car); negative
+    means a wheel is over the border. Also the final speed, to check the car stopped.
+    """
+    p = p or preset(sc.extra.get("preset", "scale"))
+    X, Y, psi = float(tr["X"][-1]), float(tr["Y"][-1]), float(tr["psi"][-1])
+    c, s = math.cos(psi), math.sin(psi)
+    half = 0.5 * p.width
+    ys_left = [Y + s * a + c * half for a in (p.lf, -p.lr)]
+    ys_right = [Y + s * a - c * half for a in (p.lf, -p.lr)]
+    yc = sc.target_y(X)
+    return {"W_l_m": float(yc + 0.5 * sc.lane_width - max(ys_left)),
+            "W_r_m": float(min(ys_right) - (yc - 0.5 * sc.lane_width)),
+            "final_speed_ms": float(tr["v"][-1]), "speed_ms": sc.speed}
+
+
+def dlc_metrics(sc: Scenario, tr: dict[str, np.ndarray], length: float | None = None) -> dict[str, Any]:
+    """ISO 3888-1 metrics from the CG path.
+
+    l1_m: max |Y - lane-3 centre| while the CG is in section 3 (after the first
+    lane change); l2_m: max |Y - lane-5 centre| while the CG is in sections 5-6
+    (after the second). cones_hit: cones whose position lies inside the
+    vehicle's lateral extent as the CG passes them, the extent being
+    Y ± (w/2 |cos ψ| + ℓ/2 |sin ψ|) for body width w and length ℓ (the
+    footprint's half-extent across the road).
+    """
+    X, Y, psi = tr["X"], tr["Y"], tr["psi"]
+    secs = sc.extra["sections"]
+    w = sc.extra.get("vehicle_width", 1.8)
+    ell = length if length is not None else sc.extra.get("vehicle_length", 4.6)
+
+    def dev(name: str) -> float:
+        a, b, yc, _ = secs[name]
+        m = (X >= a) & (X <= b)
+        return float(np.abs(Y[m] - yc).max()) if m.any() else float("nan")
+
+    hit = 0
+    for (xc, yc), side in zip(sc.extra["cones"], sc.extra["cone_sides"]):
+        if X[-1] < xc:
+            hit += 1  # never reached: the run failed before this cone
+            continue
+        y = float(np.interp(xc, X, Y))
+        ps = float(np.interp(xc, X, psi))
+        ext = 0.5 * w * abs(math.cos(ps)) + 0.5 * ell * abs(math.sin(ps))
+        if (side == "L" and y + ext > yc) or (side == "R" and y - ext < yc):
+            hit += 1
+    return {"l1_m": dev("lane3"), "l2_m": dev("lane5"), "cones_hit": hit, "cones_total": len(sc.extra["cones"]),
+            "max_abs_delta_rad": float(np.abs(tr["delta"]).max()), "speed_kmh": sc.speed * 3.6,
+            "min_speed_kmh": float(tr["v"].min() * 3.6)}
