@@ -109,6 +109,14 @@ class PassivityConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, k
     strategy: ``none`` | ``tdpa`` | ``wave-hold`` (see the module docstring).
     margin_J [J]: energy each receiver keeps in reserve below the reported input
     (0: use exactly the reported energy).
+
+    A strategy other than ``none`` needs both ends to exchange their counters
+    (``energy_report()`` into every wave message, ``take_energy()`` from every
+    accepted one, on :class:`~wavedrive.operator.core.OperatorCore` and
+    :class:`~wavedrive.vehicle.core.VehicleCore`): a receiver that never hears
+    the other side's input lets no energy out at all. The counters start at zero
+    with a session; when either end restarts, both must ``reset_energy()`` their
+    channels, or the survivor keeps the old, larger counters.
     """
 
     strategy: Strategy = "none"
