@@ -26,6 +26,8 @@ import pathlib
 from typing import Annotated, Literal
 
 import msgspec
+
+from wavedrive.common.passivity import PassivityConfig
 from msgspec import Meta
 
 from wavedrive.common import keys as keys_mod
@@ -209,6 +211,9 @@ class Config(_Section):
     operator: OperatorConfig = OperatorConfig()
     #: the VESC backend: serial port, drivetrain, steering map (vehicle/vesc/mapping.py)
     vesc: VescConfig = VescConfig()
+    #: how both ends keep the wave channels passive under jitter and loss (common/passivity.py);
+    #: the operator and the vehicle must use the same strategy
+    passivity: PassivityConfig = PassivityConfig()
 
     def keys(self) -> keys_mod.Keys:
         """The publish/subscribe keys this configuration selects."""

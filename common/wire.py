@@ -56,6 +56,12 @@ Axis = Annotated[float, Meta(ge=-1.5, le=1.5)]
 #: Free text with a length limit.
 Text = Annotated[str, Meta(max_length=256)]
 Pair = tuple[Wave, Wave]
+#: Energy counters [J] of one wave channel: (e_in, e_out, wave_sent), sums that only grow.
+Joules = Annotated[float, Meta(ge=0.0, le=1e15)]
+Energy3 = tuple[Joules, Joules, Joules]
+#: Both channels' counters (wavedrive.common.passivity.report); zeros from a plain channel.
+EnergyPair = tuple[Energy3, Energy3]
+ZERO_ENERGY: EnergyPair = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
 
 
 class Mode(str, enum.Enum):
@@ -93,6 +99,8 @@ class ForwardWave(_Msg, tag="fwd"):
     echo_seq: int = -1
     echo_t_send_ns: Nanos = 0
     echo_t_recv_ns: Nanos = 0
+    #: the leader's energy counters per channel, for the follower's passivity check (issue 10)
+    energy: EnergyPair = ZERO_ENERGY
 
 
 class BackwardWave(_Msg, tag="back"):
@@ -110,6 +118,8 @@ class BackwardWave(_Msg, tag="back"):
     echo_seq: int = -1
     echo_t_send_ns: Nanos = 0
     echo_t_recv_ns: Nanos = 0
+    #: the follower's energy counters per channel, for the leader's passivity check (issue 10)
+    energy: EnergyPair = ZERO_ENERGY
 
 
 class CameraFrame(_Msg, tag="frame"):

@@ -84,6 +84,7 @@ class OperatorNode:
 
     def on_backward(self, msg: wire.BackwardWave, t_recv: int) -> None:
         self.w_l = (float(msg.w[0]), float(msg.w[1]))
+        self.core.take_energy(msg.energy)  # the follower's counters, for the passivity check
         self.last_back = (msg, t_recv)
         if msg.echo_seq >= 0 and msg.echo_t_send_ns:
             ex = self.sync.add(msg.echo_t_send_ns, msg.echo_t_recv_ns, msg.t_send_ns, t_recv)
@@ -143,6 +144,7 @@ class OperatorNode:
             seq=self.seq, t_send_ns=self.clock(), u=(float(u_l[0]), float(u_l[1])),
             echo_seq=lb[0].seq if lb else -1, echo_t_send_ns=lb[0].t_send_ns if lb else 0,
             echo_t_recv_ns=lb[1] if lb else 0,
+            energy=self.core.energy_report(),
         )
         self.bus.publish(self.keys.pub(keys.FWD), wire.encode(msg), keys.FWD)
         self.seq += 1
@@ -286,10 +288,11 @@ def config_from_args(args: argparse.Namespace) -> config.Config:
     return config.merge(cfg, {"operator": o}, source="command line") if o else cfg
 
 
-def make_core(params, dt: float = 0.02):
+def make_core(params, dt: float = 0.02, passivity=None):
     from wavedrive.operator.core import OperatorCore
 
-    return OperatorCore(params, dt=dt)
+    pas = passivity if passivity is not None and passivity.strategy != "none" else None
+    return OperatorCore(params, dt=dt, passivity=pas)
 
 
 def main(cfg: config.Config, *, duration_s: float = 0.0, summary_path: str | None = None,
@@ -314,7 +317,7 @@ def main(cfg: config.Config, *, duration_s: float = 0.0, summary_path: str | Non
     if o.driver == "keyboard" and display is None:
         raise ValueError("the keyboard driver needs a window; use --driver scripted or joystick with --headless")
     device = make_device(o.driver, cfg, params)
-    core = make_core(params, 1.0 / o.rate_hz)
+    core = make_core(params, 1.0 / o.rate_hz, cfg.passivity)
     period_ns = int(round(1e9 / o.rate_hz))
     node = None
     try:

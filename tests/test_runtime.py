@@ -206,3 +206,26 @@ def test_bad_config_names_the_file_and_key(tmp_path, child_env, command):
     p = subprocess.run([*WAVEDRIVE, *args], env=child_env, capture_output=True, text=True, timeout=30)
     assert p.returncode == 2
     assert str(bad) in p.stderr and "network.mode" in p.stderr
+
+
+def test_passivity_strategy_runs_live_with_energy_exchanged(tmp_path, child_env):
+    """[passivity] strategy = "tdpa" in both configs: the counters cross the link in
+    the wave messages, so the follower lets the operator's energy through and the car
+    drives the lane change (without the exchange it would receive zero commands)."""
+    cfg = tmp_path / "pas.toml"
+    cfg.write_text('[passivity]\nstrategy = "tdpa"\n')
+    veh, op = _drive(tmp_path, child_env, 6.0, extra_vehicle=("--config", str(cfg), "--no-camera"),
+                     extra_operator=("--config", str(cfg)))
+    assert veh["rejected_total"] == 0 and op["rejected_total"] == 0
+    assert veh["final"]["v"] > 10.0  # still driving at ~60 km/h
+    assert veh["final"]["y"] > 2.5 or veh["scenario_s"] < 5  # into the target lane
+
+
+def test_energy_counters_round_trip_on_the_wire():
+    rep = ((1.0, 0.5, 2.0), (0.25, 0.0, 0.125))
+    fw = wire.decode(wire.encode(wire.ForwardWave(seq=1, t_send_ns=1, u=(0.0, 0.0), energy=rep)))
+    bw = wire.decode(wire.encode(wire.BackwardWave(seq=1, t_send_ns=1, w=(0.0, 0.0), energy=rep)))
+    assert fw.energy == rep and bw.energy == rep
+    with pytest.raises(msgspec.ValidationError):  # counters are non-negative and finite
+        msgspec.msgpack.decode(msgspec.msgpack.encode({"type": "fwd", "seq": 1, "t_send_ns": 1, "u": [0.0, 0.0],
+                                                        "energy": [[-1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]}), type=wire.Message)

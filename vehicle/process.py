@@ -116,6 +116,7 @@ class VehicleNode:
         if not _finite(*msg.u):  # cannot happen after wire validation; belt and braces
             return False
         self.u_f = (float(msg.u[0]), float(msg.u[1]))
+        self.core.take_energy(msg.energy)  # the leader's counters, for the passivity check
         self.last_fwd = (msg, t_recv_ns)
         self.fwd_used += 1
         if msg.echo_seq >= 0 and msg.echo_t_send_ns:
@@ -193,6 +194,7 @@ class VehicleNode:
             echo_seq=last[0].seq if last else -1,
             echo_t_send_ns=last[0].t_send_ns if last else 0,
             echo_t_recv_ns=last[1] if last else 0,
+            energy=self.core.energy_report(),
         )
         self.bus.publish(self.keys.pub(keys.BACK), wire.encode(back), keys.BACK)
         self.seq_back += 1
@@ -349,8 +351,9 @@ def load_scenario(cfg: config.Config):
 def make_core(cfg: config.Config, params):
     from wavedrive.vehicle.core import VehicleCore
 
+    pas = cfg.passivity if cfg.passivity.strategy != "none" else None
     return VehicleCore(params, controller_name=cfg.controller.name, dt=1.0 / cfg.vehicle.rate_hz,
-                       timer=time.perf_counter_ns)
+                       timer=time.perf_counter_ns, passivity=pas)
 
 
 def start_camera(cfg: config.Config, node: VehicleNode, params):
