@@ -99,6 +99,21 @@ PAPER = {
 PAPER_TE_MS = {"rbfn": 0.03, "pid": 0.02, "lqr": 0.12, "mpc": 2.0, "nmpc": 40.0}
 
 
+def _smoke_plan() -> list[dict]:
+    """One real run per table (RBFN, and direct where the table compares with it): for the test suite."""
+    jobs = [{"table": "ad_vel_all", "kind": "longitudinal", "speed": 60.0, "controller": "rbfn", "figure": True},
+            {"table": "ad_lateral_all", "kind": "lateral", "speed": 60.0, "controller": "rbfn", "figure": True},
+            {"table": "ad_vdelay", "kind": "longitudinal", "speed": 60.0, "controller": "rbfn", "fwd_ms": 300},
+            {"table": "ad_ldelay", "kind": "lateral", "speed": 60.0, "controller": "rbfn", "fwd_ms": 300},
+            {"table": "ad_serve", "kind": "dlc", "speed": 100.0, "controller": "rbfn", "figure": True}]
+    for direct in (False, True):
+        jobs.append({"table": "ad_ex_vel_all", "kind": "speed_hold", "speed": 1.0, "outside": True, "direct": direct,
+                     "latency": "default", "seed": 0, "preset": "scale", "figure": True})
+        jobs.append({"table": "ad_ex_lateral_all", "kind": "lane_stop", "speed": 1.2, "bank": 5.0, "direct": direct,
+                     "latency": "default", "seed": 0, "preset": "scale", "figure": True})
+    return jobs
+
+
 def _plan(quick: bool) -> list[dict]:
     """Every run as a job dict."""
     jobs: list[dict] = []
@@ -197,9 +212,13 @@ def _clean(d: dict) -> dict:
     return o
 
 
-def run_all(quick: bool = False, workers: int = 2, log=print, bench_steps: int | None = None) -> dict:
-    """Run every job in a spawn pool, then the controller bench; return the results document."""
-    jobs = _plan(quick)
+def run_all(quick: bool = False, workers: int = 2, log=print, bench_steps: int | None = None,
+            smoke: bool = False) -> dict:
+    """Run every job in a spawn pool, then the controller bench; return the results document.
+
+    ``smoke``: one run per table (see :func:`_smoke_plan`), for the test suite.
+    """
+    jobs = _smoke_plan() if smoke else _plan(quick)
     n = len(jobs)
     # Longest first (NMPC, long scenarios) so the pool drains evenly.
     order = sorted(range(n), key=lambda i: (jobs[i].get("controller") != "nmpc", jobs[i]["kind"] != "longitudinal"))
@@ -218,13 +237,14 @@ def run_all(quick: bool = False, workers: int = 2, log=print, bench_steps: int |
     log("timing the controllers (bench controllers) ...")
     from wavedrive.vehicle.bench_controllers import bench
 
-    bench_res = bench(steps=bench_steps or (300 if quick else 2000))
+    bench_res = bench(steps=bench_steps or (300 if quick or smoke else 2000))
     doc = {
         "quick": quick,
+        "smoke": smoke,
         "runs": results,
         "bench_controllers": bench_res,
         "wall_s": {"simulations": sims_s, "total": time.perf_counter() - t0},
-        "seeds": {"simulation_tables": [0], "scale_car": list((0,) if quick else SEEDS3)},
+        "seeds": {"simulation_tables": [0], "scale_car": list((0,) if quick or smoke else SEEDS3)},
         "software": _versions(),
         "paper": _json_keys(PAPER),
     }
@@ -383,9 +403,44 @@ def write_tables(doc: dict, out: Path) -> str:
         L.append(f"| {name} | {b['median_us']:.1f} | {b['p99_us']:.1f} | {b['ratio_to_rbfn']:.2f} | "
                  f"{_f(PAPER_TE_MS.get(name.split('-')[0]) if name != 'nmpc-sqp' else None)} |")
     L += ["", f"Wall time: simulations {doc['wall_s']['simulations']:.0f} s, total {doc['wall_s']['total']:.0f} s.", ""]
+    L += DISAGREEMENTS
     text = "\n".join(L)
     out.write_text(text)
     return text
+
+
+DISAGREEMENTS = [
+    "## Where this reproduction disagrees with the paper, and why", "",
+    "- **t1 and h1 are the same for every controller.** They are measured against the operator's target speed "
+    "(lane), and before the disturbance the error is set by the operator model (PI driver through the wave "
+    "channel and the trajectory module), not by the tracking controller, which follows the desired trajectory "
+    "within millimetres / mm/s. The paper's spread in t1 cannot come from the tracking controllers alone in this loop.",
+    "- **PID, LQR, MPC and NMPC reject the slope/wind step faster than the RBFN (t2 = 0 s, h2 < 0.2 km/h vs RBFN "
+    "1.7 s / 0.6 km/h).** The plant's drive force has no actuator lag and the speed is measured without noise. The "
+    "Ziegler-Nichols ultimate gain of the speed loop is then set by the 20 ms sample alone (K_u = 2M/dt), and the "
+    "ZN + nominal-IAE search keeps gains near it: a nearly deadbeat speed loop with a large integral. LQR/MPC/NMPC "
+    "feed the nominal resistance forward and are tuned just as stiff. The RBFN's fixed design (ω = 1 rad/s "
+    "outer gains, adaptation gain 15 M²) is slower by construction; we did not retune it. With actuator lag, "
+    "sensor noise or a rate-limited throttle the ordering could change; the plant has none of these.",
+    "- **Lateral: t1 ≈ 5-9 s, not 11-18 s, and t2 ≈ 0.** The bank is handled by the operator model's integral on "
+    "the course error as well as by the controllers, and the band (±0.05 m) is reached soon after the lane change.",
+    "- **ISO 3888-1 at 100 and 130 km/h is not passable** on this plant by any controller or by direct "
+    "teleoperation (see the feasibility note under that table); the paper's l1, l2 < 0.3 m would need about 1.5 g "
+    "(100 km/h) and 2.5 g (130 km/h) of lateral acceleration with our offset convention. At 130 km/h the car "
+    "slides out after the first gate (negative min speed = spun round).",
+    "- **Execution time.** Python on this machine: PID and LQR (2-4 µs) are faster than the RBFN (~17 µs, a 81- "
+    "plus 25-centre Gaussian network); the linear MPC with OSQP is ~2x the RBFN (35-45 µs, a 4-variable condensed "
+    "QP), far below the paper's 2 ms; NMPC with CasADi is 3-16 ms with IPOPT and 1-5 ms with SQP + qrqp, "
+    "below the paper's 40-75 ms (MATLAB) and within the 20 ms period at the median, but its tail (p99) is not. "
+    "The ratios change with the machine's load (this one is shared): see results.json.",
+    "- **Scale car.** With the system, the speed deviation in the lab is 0 because the modelled driver is "
+    "noise-free and the car starts at its speed; outside it stays below 0.1 m/s against the paper's 0.2-0.6. "
+    "Without the system the PI driver's slow integral leaves ~0.3 m/s in the lab and ~1 m/s outside (grade "
+    "profile); the paper's numbers grow with delay, ours hardly do, because the driver model previews further "
+    "when the delay is larger (gains_for_delay). The lane-change baseline here is direct teleoperation of both "
+    "axes; the model driver never crosses the border (W > 0) where the paper's human did at 400-500 ms, 1.2 m/s.",
+    "",
+]
 
 
 def dlc_feasibility_note() -> str:
@@ -401,11 +456,15 @@ def dlc_feasibility_note() -> str:
         v = kmh / 3.6
         t = 30.0 / v
         a = 4.0 * d / (t * t)  # bang-bang lateral acceleration over section 2
-        parts.append(f"{kmh:g} km/h needs >= {a:.1f} m/s^2")
+        parts.append(f"{kmh:g} km/h: >= {a:.1f} m/s^2")
     vmax = 30.0 / math.sqrt(4.0 * d / (p.mu * G)) * 3.6
-    return ("Feasibility: the lateral shift from lane 1 to lane 3 is at least "
+    dy = 3.5 + wB / 2.0
+    cos_a = [math.pi ** 2 * dy * (k / 3.6) ** 2 / (2.0 * 30.0 ** 2) for k in (100.0, 130.0)]
+    return ("Feasibility: the driver's target (the centreline, cosine transitions) asks for a peak lateral "
+            f"acceleration of {cos_a[0]:.1f} m/s^2 at 100 km/h and {cos_a[1]:.1f} m/s^2 at 130 km/h. "
+            "The best possible path is not much easier: the lateral shift from lane 1 to lane 3 is at least "
             f"{d:.2f} m (centre offset {3.5 + wB / 2:.2f} m less the slack of both lanes for a {w:.1f} m wide car) "
-            "within section 2's 30 m; even a bang-bang lateral acceleration profile needs "
+            "within section 2's 30 m; even a bang-bang lateral acceleration profile needs: "
             + ", ".join(parts) + f", while the tyres give at most mu g = {p.mu * G:.1f} m/s^2 "
             f"(clean passage is possible only below about {vmax:.0f} km/h). The steering limits (0.6 rad, 0.8 rad/s) are not "
             "what binds: 9.8 m/s^2 at 100 km/h needs about 0.04 rad. No controller can pass these gates at 100 or "
