@@ -97,6 +97,9 @@ HIST_BACK = "delay_histogram/backward"
 EVENTS = "events/mode"
 NETEM = "netem"
 INFO = "info/run"
+#: Where a simulated reference goes inside a live recording (`log_sim_result`
+#: with ``prefix=SIM_PREFIX``); every view of the blueprint shows it too.
+SIM_PREFIX = "sim"
 
 #: Every scalar series both writers produce.
 PATHS = (V, V_D, E_LAT, E_YAW, F_C, DELTA_C, DELAY_FWD, DELAY_BACK, E_STORED, P_IN, P_OUT, F_L, DD_L, CTRL_US)
@@ -130,6 +133,10 @@ def blueprint():
     left, the time series in the middle, histogram and events on the right."""
     import rerun.blueprint as rrb
 
+    def _both(origin: str) -> list[str]:
+        # The view's own entities, and a simulated reference's (`SIM_PREFIX`) if any.
+        return ["+ $origin/**", f"+ /{SIM_PREFIX}/{origin}/**"]
+
     # The path strips are logged in segments: show every segment up to the cursor.
     history = rrb.VisibleTimeRanges([
         rrb.VisibleTimeRange(name, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())
@@ -137,26 +144,27 @@ def blueprint():
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
-                rrb.Spatial2DView(origin="camera", name="camera"),
-                rrb.Spatial2DView(origin="topdown", name="top-down (X east, Y north) [m]",
-                                  overrides={PATH: history, DESIRED: history}),
+                rrb.Spatial2DView(origin="camera", contents=_both("camera"), name="camera"),
+                rrb.Spatial2DView(origin="topdown", contents=_both("topdown"), name="top-down (X east, Y north) [m]",
+                                  overrides={p: history for p in (PATH, DESIRED, f"{SIM_PREFIX}/{PATH}",
+                                                                  f"{SIM_PREFIX}/{DESIRED}")}),
                 row_shares=[1, 1],
             ),
             rrb.Vertical(
-                rrb.TimeSeriesView(origin="plots/speed", name="speed v vs v_d [m/s]"),
-                rrb.TimeSeriesView(origin="plots/error", name="lateral [m] and yaw [rad] error"),
-                rrb.TimeSeriesView(origin="plots/force", name="F_c [N]"),
-                rrb.TimeSeriesView(origin="plots/steer", name="δ_c [rad]"),
-                rrb.TimeSeriesView(origin="plots/delay", name="one-way delay [ms]"),
-                rrb.TimeSeriesView(origin="plots/wave", name="wave energy [J] and power [W]"),
+                rrb.TimeSeriesView(origin="plots/speed", contents=_both("plots/speed"), name="speed v vs v_d [m/s]"),
+                rrb.TimeSeriesView(origin="plots/error", contents=_both("plots/error"), name="lateral [m] and yaw [rad] error"),
+                rrb.TimeSeriesView(origin="plots/force", contents=_both("plots/force"), name="F_c [N]"),
+                rrb.TimeSeriesView(origin="plots/steer", contents=_both("plots/steer"), name="δ_c [rad]"),
+                rrb.TimeSeriesView(origin="plots/delay", contents=_both("plots/delay"), name="one-way delay [ms]"),
+                rrb.TimeSeriesView(origin="plots/wave", contents=_both("plots/wave"), name="wave energy [J] and power [W]"),
             ),
             rrb.Vertical(
-                rrb.BarChartView(origin="delay_histogram", name="delay histogram (count per bin)"),
-                rrb.TextLogView(origin="events", name="mode events"),
-                rrb.TimeSeriesView(origin="netem", name="netem"),
-                rrb.TimeSeriesView(origin="plots/operator", name="operator x_l"),
-                rrb.TimeSeriesView(origin="plots/input", name="operator device [-1, 1]"),
-                rrb.TimeSeriesView(origin="plots/timing", name="controller t_E [us], link age [ms]"),
+                rrb.BarChartView(origin="delay_histogram", contents=_both("delay_histogram"), name="delay histogram (count per bin)"),
+                rrb.TextLogView(origin="events", contents=_both("events"), name="mode events"),
+                rrb.TimeSeriesView(origin="netem", contents=_both("netem"), name="netem"),
+                rrb.TimeSeriesView(origin="plots/operator", contents=_both("plots/operator"), name="operator x_l"),
+                rrb.TimeSeriesView(origin="plots/input", contents=_both("plots/input"), name="operator device [-1, 1]"),
+                rrb.TimeSeriesView(origin="plots/timing", contents=_both("plots/timing"), name="controller t_E [us], link age [ms]"),
                 row_shares=[2, 2, 1, 1, 1, 1],
             ),
             column_shares=[2, 3, 2],
@@ -167,12 +175,15 @@ def blueprint():
 
 
 def log_static(rec, scenario=None, *, x_range: tuple[float, float] = (-20.0, 1200.0), info: dict | None = None,
-               car_size: tuple[float, float] = (4.5, 1.8)) -> None:
-    """Track geometry, series styles and run information, logged once as static."""
+               label: str = "") -> None:
+    """Track geometry, series styles and run information, logged once as static.
+    ``label``: appended to every series name, colours lightened (a reference run)."""
     import rerun as rr
 
     for path, (color, name) in _STYLE.items():
-        rec.log(path, rr.SeriesLines(colors=[color], names=[name], widths=[1.5]), static=True)
+        if label:
+            color = tuple(int(c + (255 - c) * 0.45) for c in color)
+        rec.log(path, rr.SeriesLines(colors=[color], names=[name + label], widths=[1.5]), static=True)
     # Styles of the batched top-down rows (`send_poses`), once.
     rec.log(CAR, rr.LineStrips2D.from_fields(colors=[(230, 60, 60)], radii=[0.06]), static=True)
     rec.log(DESIRED_POINT, rr.Points2D.from_fields(colors=[(60, 200, 60)], radii=[0.3]), static=True)
@@ -460,14 +471,31 @@ def _flatten(d: dict, prefix: str = "") -> Iterable[tuple[str, float]]:
 # --- the deterministic simulator ---------------------------------------------------
 
 
+class _Prefixed:
+    """A RecordingStream whose entity paths all go under ``prefix``."""
+
+    def __init__(self, rec, prefix: str) -> None:
+        self._rec, self._prefix = rec, prefix.strip("/")
+
+    def log(self, path: str, *args, **kw):
+        return self._rec.log(f"{self._prefix}/{path}", *args, **kw)
+
+    def send_columns(self, path: str, *args, **kw):
+        return self._rec.send_columns(f"{self._prefix}/{path}", *args, **kw)
+
+    def __getattr__(self, name: str):
+        return getattr(self._rec, name)
+
+
 def log_sim_result(rec, res, *, histogram_max_ms: float = 400.0, histogram_bins: int = 80,
-                   info: dict | None = None, segment_s: float = 0.5) -> None:
+                   info: dict | None = None, segment_s: float = 0.5, prefix: str = "") -> None:
     """Write one simulator run (`wavedrive.vehicle.sim.SimResult`) to ``rec`` in
     columns, on the same entity paths and timelines as live telemetry.
 
     Lateral error here is the cross-track error to the desired trajectory
     (X_d, Y_d, psi_d), as the vehicle process computes it; delays are the
-    draws T1/T2 of each period's samples.
+    draws T1/T2 of each period's samples. ``prefix`` (e.g. `SIM_PREFIX`):
+    write under it, as a reference inside another (live) recording.
     """
     import rerun as rr
 
@@ -482,7 +510,10 @@ def log_sim_result(rec, res, *, histogram_max_ms: float = 400.0, histogram_bins:
     except (KeyError, ValueError):
         params = preset("full")
     info = {**(info or {}), "params": dataclasses.asdict(params)}
-    log_static(rec, res.scenario, x_range=(-20.0, float(np.max(tr["X"])) + 50.0 if n else 1200.0), info=info)
+    if prefix:
+        rec = _Prefixed(rec, prefix)
+    log_static(rec, res.scenario, x_range=(-20.0, float(np.max(tr["X"])) + 50.0 if n else 1200.0), info=info,
+               label=f" ({prefix.strip('/')})" if prefix else "")
     car = (params.length, params.width)
     if n == 0:
         return
@@ -552,14 +583,21 @@ def open_recording(recording_name: str, *, save: str | None = None, connect: str
     return rec
 
 
-def record_sim(res, path: str, *, info: dict | None = None, connect: str | None = None) -> None:
+def record_sim(res, path: str, *, info: dict | None = None, connect: str | None = None,
+               recording_id: str | None = None) -> None:
     """`wavedrive sim --rrd FILE` (and the netem experiment's ``--rrd``): write
-    one simulator run to an .rrd file (and a viewer, if ``connect``)."""
+    one simulator run to an .rrd file (and a viewer, if ``connect``).
+
+    With ``recording_id`` (that of a live recording, `wavedrive dashboard
+    --recording-id`), the run is written under `SIM_PREFIX` into that
+    recording: opened together (``rerun live.rrd sim.rrd``), the viewer
+    merges the two files and every view overlays the reference on the live run.
+    """
     name = f"sim {res.scenario.kind} {res.controller} seed {res.seed}"
-    rec = open_recording(name, save=path, connect=connect)
+    rec = open_recording(name, save=path, connect=connect, recording_id=recording_id)
     rec.set_log_time_enabled(False)  # the simulator's time is virtual
     try:
-        log_sim_result(rec, res, info=info)
+        log_sim_result(rec, res, info=info, prefix=SIM_PREFIX if recording_id else "")
     finally:
         rec.flush(timeout_sec=10.0)
         rec.disconnect()

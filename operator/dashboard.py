@@ -59,6 +59,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--preset", choices=("full", "scale"), help="vehicle parameters: the car's size in the top-down view (overrides vehicle.preset)")
     g.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S seconds (0: until SIGTERM/SIGINT)")
     g.add_argument("--summary", metavar="FILE", help="write a JSON summary here at exit ('-': stdout)")
+    g.add_argument("--recording-id", metavar="ID", help="rerun recording id (default: random); give a simulated reference the same id (`wavedrive sim --rrd F --recording-id ID`) to overlay it")
     g.add_argument("--ready-file", metavar="FILE", help="create this file once subscribed (for supervisors such as `wavedrive demo`)")
 
 
@@ -266,7 +267,7 @@ def _generic(payload: bytes):
 
 
 def main(cfg: config.Config, viewers: list[str], *, duration_s: float = 0.0, summary_path: str | None = None,
-         stop=None, ready_file: str | None = None) -> int:
+         stop=None, ready_file: str | None = None, recording_id: str | None = None) -> int:
     from wavedrive.common import bus as bus_mod
     from wavedrive.common import sdnotify
 
@@ -310,7 +311,7 @@ def main(cfg: config.Config, viewers: list[str], *, duration_s: float = 0.0, sum
                 sinks.append(rr.GrpcSink(url))
                 if d.web:
                     print(f"wavedrive dashboard: web viewer at http://{d.web_bind}:{d.web_port}/?url={url}", file=sys.stderr)
-            rec = rr.RecordingStream(rrlog.APP_ID)
+            rec = rr.RecordingStream(rrlog.APP_ID, recording_id=recording_id)
             rec.set_sinks(*sinks, default_blueprint=rrlog.blueprint())
             rec.send_recording_name(f"live {cfg.vehicle_id}")
             from wavedrive.common.scenario import build
@@ -391,7 +392,7 @@ def command(*, endpoint: str | None = None, config_path: str | None = None, vehi
             save: str | None = None, raw: str | None = None, spawn: bool = False, web: bool = False,
             duration: float = 0.0, summary: str | None = None, listen: str | None = None,
             scenario: str | None = None, speed_kmh: float | None = None, ready_file: str | None = None,
-            preset: str | None = None,
+            preset: str | None = None, recording_id: str | None = None,
             extra: list[str] | None = None) -> list[str]:
     """The command line of a dashboard process (for `wavedrive demo` and the
     live experiment: start it with ``subprocess.Popen(command(...))``, wait
@@ -416,6 +417,8 @@ def command(*, endpoint: str | None = None, config_path: str | None = None, vehi
         argv += ["--ready-file", ready_file]
     if preset:
         argv += ["--preset", preset]
+    if recording_id:
+        argv += ["--recording-id", recording_id]
     if save:
         argv += ["--save", save]
     if raw:
@@ -505,7 +508,7 @@ def run(args: argparse.Namespace) -> int:
     bus_mod.install_signal_handlers(stop)
     try:
         return main(cfg, viewers, duration_s=args.duration, summary_path=args.summary, stop=stop,
-                    ready_file=args.ready_file)
+                    ready_file=args.ready_file, recording_id=args.recording_id)
     except (ValueError, OSError, RuntimeError) as e:
         print(f"wavedrive dashboard: {e}", file=sys.stderr)
         return 2

@@ -299,3 +299,35 @@ def test_netem_statistics_are_logged_generically_and_junk_is_survived(tmp_path, 
     assert list(content["netem/stats/n1/fwd/dropped"]["scalars"]) == list(range(20))
     assert "netem/stats/n1/label" not in content  # text is not a series
     assert len(content[rrlog.EVENTS]["texts"]) == 20
+
+
+def test_a_simulated_reference_overlays_a_live_recording(demo, tmp_path):
+    """Same recording id: the live run (replayed into a dashboard) and the
+    simulator's run under sim/ merge into one recording, as the viewer does
+    when both files are opened."""
+    from rerun.chunk import RrdReader
+
+    from wavedrive.operator.dashboard import DashboardProcess, rerun_executable
+
+    rid = "live-vs-sim-test"
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    live, sim, merged = tmp_path / "live.rrd", tmp_path / "sim.rrd", tmp_path / "merged.rrd"
+    with DashboardProcess(listen=ep, vehicle_id="dash", save=str(live), recording_id=rid, env=demo["env"]) as dash:
+        p = subprocess.run([*WAVEDRIVE, "replay", str(demo["raw"]), "--connect", ep, "--speed", "0", "--wait", "1"],
+                           env=demo["env"], capture_output=True, text=True, timeout=60)
+        assert p.returncode == 0, p.stderr
+        time.sleep(0.5)
+    assert dash.returncode == 0 and dash.summary["by_type"]["VehicleState"] > 100
+    p = subprocess.run([*WAVEDRIVE, "sim", "lateral", "--duration", "4", "--rrd", str(sim), "--recording-id", rid, "--json"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    for f in (live, sim):
+        assert [r.recording_id for r in RrdReader(str(f)).recordings()] == [rid]
+    p = subprocess.run([rerun_executable(), "rrd", "merge", str(live), str(sim), "-o", str(merged)], env=rrlog.viewer_env(),
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert len(RrdReader(str(merged)).recordings()) == 1
+    content = rrlog.read_rrd(str(merged))
+    for path in (rrlog.V, rrlog.CAR, rrlog.DELAY_FWD):
+        assert path in content and f"{rrlog.SIM_PREFIX}/{path}" in content, path
+    assert not any(k.startswith(f"{rrlog.SIM_PREFIX}/{rrlog.SIM_PREFIX}") for k in content)

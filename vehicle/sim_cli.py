@@ -32,6 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print one JSON object with the metrics")
     p.add_argument("--rrd", metavar="FILE", help="also write the run to this rerun .rrd file (the dashboard's entity paths)")
+    p.add_argument("--recording-id", metavar="ID", help="with --rrd: write the run under sim/ into the recording with this id (a live dashboard's --recording-id), to overlay it")
 
 
 def _f(v) -> str:
@@ -84,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
         from wavedrive.common import rrlog
 
         try:
-            rrlog.record_sim(res, args.rrd, info=m)
+            rrlog.record_sim(res, args.rrd, info=m, recording_id=args.recording_id)
         except OSError as e:
             print(f"wavedrive sim: --rrd {args.rrd}: {e}", file=sys.stderr)
             return 2
