@@ -310,7 +310,10 @@ def main(cfg: config.Config, viewers: list[str], *, duration_s: float = 0.0, sum
                                        + ("" if proc.poll() is None else f" (it exited with code {proc.returncode})"))
                 sinks.append(rr.GrpcSink(url))
                 if d.web:
-                    print(f"wavedrive dashboard: web viewer at http://{d.web_bind}:{d.web_port}/?url={url}", file=sys.stderr)
+                    from urllib.parse import quote
+
+                    print(f"wavedrive dashboard: web viewer at http://{d.web_bind}:{d.web_port}/?url={quote(url, safe='')}",
+                          file=sys.stderr)
             rec = rr.RecordingStream(rrlog.APP_ID, recording_id=recording_id)
             rec.set_sinks(*sinks, default_blueprint=rrlog.blueprint())
             rec.send_recording_name(f"live {cfg.vehicle_id}")
