@@ -305,7 +305,8 @@ def main(cfg: config.Config, viewers: list[str], *, duration_s: float = 0.0, sum
                 if d.web:
                     children.append(proc)  # the web server is part of this service; stopped with it
                 host = url.split("//", 1)[1].split(":", 1)[0]
-                if not _wait_port(host, d.grpc_port, 10.0) or proc.poll() is not None:
+                # (A viewer already on that port makes the new one hand over and exit 0: fine.)
+                if not _wait_port(host, d.grpc_port, 10.0) or proc.poll() not in (None, 0):
                     raise RuntimeError(f"the rerun viewer did not open its gRPC port {d.grpc_port}"
                                        + ("" if proc.poll() is None else f" (it exited with code {proc.returncode})"))
                 sinks.append(rr.GrpcSink(url))
