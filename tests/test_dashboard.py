@@ -331,3 +331,19 @@ def test_a_simulated_reference_overlays_a_live_recording(demo, tmp_path):
     for path in (rrlog.V, rrlog.CAR, rrlog.DELAY_FWD):
         assert path in content and f"{rrlog.SIM_PREFIX}/{path}" in content, path
     assert not any(k.startswith(f"{rrlog.SIM_PREFIX}/{rrlog.SIM_PREFIX}") for k in content)
+
+
+def test_demo_through_netem_records_the_configured_delays(tmp_path, child_env):
+    from wavedrive.common.demo import netem_available
+
+    if not netem_available():
+        pytest.skip("`wavedrive netem` (issue 5) is not on this branch yet; the demo cannot inject delay")
+    rrd = tmp_path / "netem.rrd"
+    p = subprocess.run([*WAVEDRIVE, "demo", "--headless", "--duration", "5", "--delay", "const:40", "--rrd", str(rrd),
+                        "--json", "--quiet", "--no-camera"], env=child_env, cwd=tmp_path, capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 0, p.stderr[-3000:]
+    content = rrlog.read_rrd(str(rrd))
+    for path in (rrlog.DELAY_FWD, rrlog.DELAY_BACK):
+        d = content[path]["scalars"]
+        assert len(d) > 20 and 35 < np.median(d) < 60, (path, np.median(d))
