@@ -174,12 +174,16 @@ class Dashboard:
     def __init__(self, cfg: config.Config, bus, rec, raw, clock=time.monotonic_ns,
                  car_size: tuple[float, float] = (4.5, 1.8)) -> None:
         from wavedrive.common import bus as bus_mod
+        from wavedrive.common import keys as keys_mod
         from wavedrive.common import wire
 
         self.wire = wire
         self.cfg, self.bus, self.rec, self.raw, self.clock = cfg, bus, rec, raw, clock
         self.t0 = clock()
         self.queue = bus_mod.Fifo(maxlen=50_000)
+        # Camera frames apart, few: they are large and decimated anyway (the raw log keeps all).
+        self.frames = bus_mod.Fifo(maxlen=32)
+        self._camera_suffix = "/" + keys_mod.CAMERA.suffix
         self.logger = None
         if rec is not None:
             from wavedrive.common import rrlog
@@ -198,11 +202,11 @@ class Dashboard:
         # Zenoh's thread: stamp (done by the bus), record, queue. Nothing slow here.
         if self.raw is not None:
             self.raw.write(key, t_recv_ns, payload)
-        self.queue(key, payload, t_recv_ns)
+        (self.frames if key.endswith(self._camera_suffix) else self.queue)(key, payload, t_recv_ns)
 
     def pump(self) -> int:
         """Decode and log everything queued; send the batches. Returns samples handled."""
-        items = self.queue.drain()
+        items = self.queue.drain() + self.frames.drain()
         wire = self.wire
         for key, payload, t in items:
             self.received += 1
@@ -248,6 +252,7 @@ class Dashboard:
             "other_maps": self.other,
             "rejected": self.rejected,
             "queue_dropped": self.queue.dropped,
+            "frames_dropped": self.frames.dropped,
             "rows_sent": None if lg is None else lg.rows_sent,
             "frames_logged": None if lg is None else lg.frames_logged,
             "frames_skipped": None if lg is None else lg.frames_skipped,
