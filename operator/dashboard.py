@@ -30,6 +30,7 @@ Analytics: every rerun viewer this command starts runs with
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import shutil
@@ -330,8 +331,6 @@ def main(cfg: config.Config, viewers: list[str], *, duration_s: float = 0.0, sum
                 scenario = build(cfg.vehicle.scenario, cfg.vehicle.speed_kmh)
             except ValueError:
                 scenario = None
-            import dataclasses
-
             from wavedrive.common.params import preset
 
             params = preset(cfg.vehicle.preset)
@@ -355,7 +354,10 @@ def main(cfg: config.Config, viewers: list[str], *, duration_s: float = 0.0, sum
             period = 1.0 / d.flush_hz
             t_end = time.monotonic() + duration_s if duration_s > 0 else None
             while not stop.wait(period):
-                dash.pump()
+                try:
+                    dash.pump()
+                except Exception as e:  # a bug in one batch must not end the recording
+                    print(f"wavedrive dashboard: batch failed: {e!r}", file=sys.stderr)
                 notifier.watchdog()
                 if t_end is not None and time.monotonic() >= t_end:
                     break
