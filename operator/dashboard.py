@@ -178,7 +178,7 @@ class Dashboard:
         from wavedrive.common import keys as keys_mod
         from wavedrive.common import wire
 
-        self.wire = wire
+        self.wire, self.keys_mod = wire, keys_mod
         self.cfg, self.bus, self.rec, self.raw, self.clock = cfg, bus, rec, raw, clock
         self.t0 = clock()
         self.queue = bus_mod.Fifo(maxlen=50_000)
@@ -208,12 +208,14 @@ class Dashboard:
     def pump(self) -> int:
         """Decode and log everything queued; send the batches. Returns samples handled."""
         items = self.queue.drain() + self.frames.drain()
-        wire = self.wire
+        wire, keys_mod = self.wire, self.keys_mod
         for key, payload, t in items:
             self.received += 1
             msg = wire.decode(payload)
             if isinstance(msg, wire.Rejected):
-                data = _generic(payload)
+                # Maps on keys of no wavedrive stream (netem statistics) are logged
+                # field by field; anything else that does not decode is counted.
+                data = _generic(payload) if keys_mod.stream_of(key) is None else None
                 if isinstance(data, dict) and self.logger is not None:
                     self.other += 1
                     self.logger.on_other(key, data, t)

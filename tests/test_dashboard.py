@@ -87,7 +87,7 @@ def test_headless_demo_writes_an_rrd_with_the_dashboard_paths(demo):
     texts = [t[0] if isinstance(t, list) else t for t in content[rrlog.EVENTS]["texts"]]
     assert any("ARMED" in t for t in texts) and any("STOPPED" in t for t in texts), texts
     dash = result["dashboard"]
-    assert dash["rejected"] == 0 and dash["queue_dropped"] == 0
+    assert dash["rejected"] == 0 and dash["queue_dropped"] == 0 and dash["other_maps"] == 0
     assert {"VehicleState", "ForwardWave", "BackwardWave", "OperatorInput", "CameraFrame"} <= set(dash["by_type"])
 
 

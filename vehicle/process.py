@@ -221,7 +221,8 @@ class VehicleNode:
                 v_ref=_clean(ref.v_xd), x_ref=_clean(ref.X_d), y_ref=_clean(ref.Y_d),
                 e_lat=_clean(e_lat), e_v=_clean(e_v), e_yaw=_clean(e_yaw),
                 controller_us=min(ctrl_us, 1e9), mode=self.mode.mode,
-                link_age_ms=-1.0 if age is None else min(age / 1e6, 1e9),
+                # A wave that arrived after this period's clock reading has age < 0: it is fresh.
+                link_age_ms=-1.0 if age is None else min(max(age, 0) / 1e6, 1e9),
                 t_scenario=-1.0 if t_sc is None else t_sc,
                 **_wave_telemetry(self.core, step, meas, ref, self.last_delay_fwd_ms),
             )
