@@ -68,3 +68,24 @@ def test_malformed_input_never_displaces_a_valid_wave():
     assert veh.u_f == good_before
     assert veh.rejects.by_reason() == {"malformed": 2, "invalid": 2, "wrong_type": 1}
     assert veh.mode.armed
+
+
+def test_keep_alive_only_in_a_period_where_a_command_arrived():
+    """The backend may send its keep-alive (COMM_ALIVE) only when a valid operator
+    command arrived this period, never on a merely recent link."""
+    now, b, be, veh, op, sc = _pair()
+    fresh_flags = []
+    apply = be.apply
+
+    def spy(cmd, fresh):
+        fresh_flags.append(fresh)
+        return apply(cmd, fresh)
+
+    be.apply = spy
+    for _ in range(20):
+        op.tick(now[0]); veh.tick(now[0]); now[0] += PERIOD
+    assert veh.mode.armed and fresh_flags and all(fresh_flags[-10:])
+    fresh_flags.clear()
+    for _ in range(3):  # the operator falls silent, the link is still younger than its timeout
+        veh.tick(now[0]); now[0] += PERIOD
+    assert veh.mode.armed and fresh_flags == [False, False, False]

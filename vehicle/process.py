@@ -135,8 +135,7 @@ class VehicleNode:
     def tick(self, now_ns: int) -> None:
         meas = self.backend.measure()
         item = self.fwd.take()
-        if item is not None:
-            self.on_forward(*item)
+        arrived = item is not None and self.on_forward(*item)
         age = self.link_age_ns(now_ns)
         fault = self.backend.faulted()
         fault = (fault if isinstance(fault, str) else "backend fault") if fault else None
@@ -177,7 +176,10 @@ class VehicleNode:
         if not _finite(cmd.F, cmd.delta):
             self.nonfinite += 1
             cmd = Command(F=self.params.F_min, delta=0.0)
-        fresh = self.mode.link_fresh(age)
+        # "fresh": a valid operator command arrived this very period. Only then may the
+        # backend send its keep-alive (COMM_ALIVE on a VESC); a keep-alive sent on
+        # anything less would defeat the firmware's own timeout.
+        fresh = arrived and self.mode.link_fresh(age)
         if self.mode.armed:
             applied = self.backend.apply(cmd, fresh) or cmd
         else:
