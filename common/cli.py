@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[object, str]] = {
     "demo": ("wavedrive.common.demo", "simulated vehicle and operator on this machine, over Zenoh"),
     "echo": ("wavedrive.common.echo", "print decoded messages on a key expression (one line each)"),
     "router": ("wavedrive.common.router", "a Zenoh router, for both ends to meet over 4G"),
+    "netem": ("wavedrive.netem.cli", "delay-injecting bridge between two key spaces (GEV delay, loss, traces); 'fit FILE.csv', 'set'"),
     "bench": (
         {
             "sim": ("wavedrive.vehicle.bench", "simulator speed and RBFN controller step time"),

@@ -11,6 +11,10 @@ are errors that name the file and the key)::
     [camera]       # capture or synthetic render, JPEG size/quality/rate
     [operator]     # input device, scripted driver, window
     [operator.mapping]  # wheel/pedal axes (written by `wavedrive operator --calibrate`)
+    [netem]        # delay injector: key spaces, default delay/loss/order/bandwidth, seed
+    [netem.forward]          # operator -> vehicle (keys with origin `op`)
+    [netem.forward.waves]    # per stream: waves, camera, telemetry, events
+    [netem.backward]         # vehicle -> operator (keys with origin `veh`)
 
 Sections for other parts (netem, dashboard, safety, vesc) are added here, one
 Struct each, with defaults so an old file stays valid.
@@ -192,6 +196,73 @@ class OperatorConfig(_Section):
     mapping: InputMapping = InputMapping()
 
 
+NetemOrder = Literal["fifo", "independent"]
+
+
+class NetemStreamConfig(_Section):
+    """One stream class of one direction of the delay injector.
+
+    Unset fields inherit from the direction, then from ``[netem]``.
+    ``delay``: a delay spec (`wavedrive.common.delay`: ``const:MS``, ``gev``,
+    ``gev:xi=..,mu=..,sigma=..``, ``uniform:LO,HI``, ``trace:FILE``).
+    ``loss``: a loss spec (`wavedrive.common.loss`: ``none``, ``bernoulli:P``,
+    ``ge:p=..,r=..``). ``order``: ``fifo`` (a later sample never overtakes an
+    earlier one) or ``independent``. ``bandwidth_bytes_s``: link rate [bytes/s]
+    with a queue, so a sample waits for the ones before it and for its own
+    serialisation (size / rate); 0 means unlimited.
+    """
+
+    delay: str | None = None
+    loss: str | None = None
+    order: NetemOrder | None = None
+    bandwidth_bytes_s: Annotated[float, Meta(ge=0, le=1e12)] | None = None
+
+
+class NetemDirectionConfig(NetemStreamConfig):
+    """One direction: its own defaults and per-stream overrides (``waves``:
+    forward/backward waves; ``camera``; ``telemetry``: state, operator input
+    and any key not in the stream table; ``events``: mode events)."""
+
+    waves: NetemStreamConfig = NetemStreamConfig()
+    camera: NetemStreamConfig = NetemStreamConfig()
+    telemetry: NetemStreamConfig = NetemStreamConfig()
+    events: NetemStreamConfig = NetemStreamConfig()
+
+
+class NetemConfig(_Section):
+    """The delay injector (`wavedrive netem`).
+
+    ``from_prefix``/``to_prefix``: netem subscribes to ``from_prefix/**`` and
+    republishes each sample under ``to_prefix`` (`keys.NETEM_IN`/`keys.NETEM_OUT`
+    by default; a vehicle id may be appended to bridge one car only).
+    ``delay``, ``loss``, ``order``, ``bandwidth_bytes_s``: the defaults of every
+    stream (see `NetemStreamConfig`). ``forward``: operator -> vehicle (keys
+    whose origin chunk is ``op``); ``backward``: vehicle -> operator (``veh``).
+    ``seed``: seeds every stream's delay and loss draws. ``trace_csv``: write
+    every forwarded sample's delays here (a CSV that ``trace:`` replays).
+    ``stats_period_s``: how often the realized delays are published on
+    ``<vehicle_id>``'s netem stats key. ``max_queue``: samples held at most
+    (beyond it new samples are dropped and counted). ``realtime_priority``:
+    SCHED_FIFO priority (1-99) of the process, so that the timer thread is not
+    held up by other load on the machine (0: normal scheduling; needs
+    CAP_SYS_NICE).
+    """
+
+    from_prefix: Prefix = keys_mod.NETEM_IN
+    to_prefix: Prefix = keys_mod.NETEM_OUT
+    delay: str = "gev"
+    loss: str = "none"
+    order: NetemOrder = "fifo"
+    bandwidth_bytes_s: Annotated[float, Meta(ge=0, le=1e12)] = 0.0
+    seed: Annotated[int, Meta(ge=0, le=2**63 - 1)] = 0
+    trace_csv: str = ""
+    stats_period_s: Annotated[float, Meta(gt=0, le=3600)] = 0.1
+    max_queue: Annotated[int, Meta(ge=1, le=10_000_000)] = 100_000
+    realtime_priority: Annotated[int, Meta(ge=0, le=99)] = 0
+    forward: NetemDirectionConfig = NetemDirectionConfig()
+    backward: NetemDirectionConfig = NetemDirectionConfig()
+
+
 VehicleId = Annotated[str, Meta(pattern=r"^[A-Za-z0-9_.\-]+$", max_length=64)]
 
 
@@ -204,6 +275,7 @@ class Config(_Section):
     controller: ControllerConfig = ControllerConfig()
     camera: CameraConfig = CameraConfig()
     operator: OperatorConfig = OperatorConfig()
+    netem: NetemConfig = NetemConfig()
 
     def keys(self) -> keys_mod.Keys:
         """The publish/subscribe keys this configuration selects."""
@@ -260,6 +332,8 @@ def dumps_dict(d: dict, path: tuple[str, ...] = ()) -> str:
     if path:
         lines.append("[" + ".".join(path) + "]")
     for k, v in d.items():
+        if v is None:
+            continue  # TOML has no null: an unset optional key is simply absent
         if not isinstance(v, dict):
             lines.append(f"{k} = {_toml_value(v)}")
     out = "\n".join(lines) + ("\n" if lines else "")

@@ -203,8 +203,85 @@ class OperatorInput(_Msg, tag="input"):
     ready: bool = False
 
 
-Message = Union[ForwardWave, BackwardWave, CameraFrame, VehicleState, ModeEvent, OperatorInput]
-MESSAGE_TYPES: tuple[type, ...] = (ForwardWave, BackwardWave, CameraFrame, VehicleState, ModeEvent, OperatorInput)
+# --- delay injector (netem, issue 5) -------------------------------------------
+
+#: A duration in milliseconds (realized and scheduled delays).
+Millis = Annotated[float, Meta(ge=-1e9, le=1e9)]
+
+
+class DelayRecord(msgspec.Struct, array_like=True, frozen=True):
+    """One sample netem forwarded (encoded as an array, it is sent by the hundred).
+
+    ``seq``: netem's arrival counter over all keys. ``key_seq``: arrival index
+    on this key. ``key``: the input key. ``t_in_ns``: arrival (netem's monotonic
+    clock). ``drawn_ms``: the delay model's draw. ``scheduled_ms``: the delay it
+    was scheduled for (draw + bandwidth queue + FIFO hold). ``realized_ms``:
+    the delay at which it was handed to Zenoh.
+    """
+
+    seq: Seq
+    key_seq: Seq
+    key: Annotated[str, Meta(max_length=1024)]
+    t_in_ns: Nanos
+    drawn_ms: Millis
+    scheduled_ms: Millis
+    realized_ms: Millis
+
+
+class NetemStats(_Msg, tag="netem_stats"):
+    """netem -> anyone: the samples forwarded since the last stats message, and counters.
+
+    ``records``: one `DelayRecord` per forwarded sample. ``received``,
+    ``forwarded``, ``lost`` (by the loss model), ``overflow`` (queue full),
+    ``queued`` (held now): totals since start. ``policies``: one line per
+    (direction, stream class): ``forward/waves delay=... loss=... order=... bw=...``.
+    """
+
+    seq: Seq
+    t_send_ns: Nanos
+    records: list[DelayRecord] = []
+    received: Seq = 0
+    forwarded: Seq = 0
+    lost: Seq = 0
+    overflow: Seq = 0
+    queued: Seq = 0
+    policies: list[Text] = []
+
+
+class NetemControl(_Msg, tag="netem_control"):
+    """A change of netem's models while it runs (a query on its control key).
+
+    ``direction``: ``forward``, ``backward`` or "" (both). ``stream``:
+    ``waves``, ``camera``, ``telemetry``, ``events`` or "" (all). ``delay``,
+    ``loss``: specs ("" keeps the current one). ``order``: ``fifo``,
+    ``independent`` or "" (keep). ``bandwidth_bytes_s``: new rate, 0 unlimited,
+    negative keeps. ``reason``: logged with the change.
+    """
+
+    seq: Seq = 0
+    direction: Text = ""
+    stream: Text = ""
+    delay: Text = ""
+    loss: Text = ""
+    order: Text = ""
+    bandwidth_bytes_s: Annotated[float, Meta(ge=-1.0, le=1e12)] = -1.0
+    reason: Text = ""
+
+
+class NetemControlReply(_Msg, tag="netem_reply"):
+    """netem's answer to a `NetemControl`: ``ok``, the ``error`` if not, and the
+    ``policies`` in force afterwards (the lines of `NetemStats.policies`)."""
+
+    seq: Seq = 0
+    ok: bool = False
+    error: Annotated[str, Meta(max_length=4096)] = ""
+    policies: list[Text] = []
+
+
+Message = Union[ForwardWave, BackwardWave, CameraFrame, VehicleState, ModeEvent, OperatorInput,
+                NetemStats, NetemControl, NetemControlReply]
+MESSAGE_TYPES: tuple[type, ...] = (ForwardWave, BackwardWave, CameraFrame, VehicleState, ModeEvent, OperatorInput,
+                                   NetemStats, NetemControl, NetemControlReply)
 
 _encoder = msgspec.msgpack.Encoder()
 _decoder = msgspec.msgpack.Decoder(Message)

@@ -12,6 +12,10 @@ SAMPLES = [
     wire.VehicleState(seq=1, t_send_ns=9, t=0.02, x=1.0, y=2.0, yaw=0.1, v=16.6, yaw_rate=0.01, mode=wire.Mode.ARMED, e_lat=0.2),
     wire.ModeEvent(seq=0, t_send_ns=5, origin="vehicle", mode=wire.Mode.STOPPED, reason="link timeout"),
     wire.OperatorInput(seq=8, t_send_ns=6, F_l=100.0, ddelta_l=0.1, steer=0.2, throttle=0.3, brake=0.0, device="keyboard", ready=True),
+    wire.NetemStats(seq=2, t_send_ns=7, records=[wire.DelayRecord(5, 2, "wavedrive-netem/in/car1/op/fwd", 100, 60.5, 60.5, 60.6)],
+                    received=6, forwarded=5, lost=1, policies=["forward/waves delay=gev loss=none order=fifo bw=0"]),
+    wire.NetemControl(seq=1, direction="forward", stream="waves", delay="const:300", reason="step"),
+    wire.NetemControlReply(seq=1, ok=True, policies=["forward/waves delay=const:300 loss=none order=fifo bw=0"]),
 ]
 
 
