@@ -253,6 +253,12 @@ class ZenohBus:
             return
         self._publisher(key, stream).put(payload)
 
+    def declare_publisher(self, key: str, stream: keys_mod.Stream | None = None) -> None:
+        """Declare ``key``'s publisher now, so its first `publish` is not slowed
+        by the declaration (netem does this on a key's first arrival)."""
+        if not self._closed:
+            self._publisher(key, stream)
+
     def subscribe(self, key_expr: str, handler: Handler) -> Closeable:
         clock = self.clock
 

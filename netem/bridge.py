@@ -77,6 +77,7 @@ class Bridge:
         self.control_key = control_key(cfg.vehicle_id)
         self.stats_key = stats_key(cfg.vehicle_id)
         self._own = {self.control_key, self.stats_key}
+        self._declared: set[str] = set()
         self._cv = threading.Condition()
         self._stop = threading.Event()
         self._records: list[wire.DelayRecord] = []
@@ -106,6 +107,17 @@ class Bridge:
         if key in self._own:
             self.sched.count.ignored += 1
             return
+        if key not in self._declared:
+            # First sample on this key: declare its output publisher here, on the
+            # arrival thread, not in the timer thread when the sample is due.
+            self._declared.add(key)
+            try:
+                name, out_key, stream = self.sched.route(key)
+                declare = getattr(self.bus, "declare_publisher", None)
+                if declare is not None:
+                    declare(out_key, stream)
+            except ValueError:
+                pass
         with self._cv:
             try:
                 item = self.sched.admit(key, payload, t_in_ns)

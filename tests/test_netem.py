@@ -1,0 +1,400 @@
+"""netem between two raw Zenoh sessions on loopback (scouting off, explicit endpoints).
+
+One `wavedrive netem` process (a separate interpreter) bridges ``tin/**`` to
+``tout/**`` with a different policy on each (direction, stream class), so each
+test drives its own key through the same process:
+
+    key (tin/t1/...)  policy              model
+    op/fwd            forward/waves       const:20, fifo                -> constant delay
+    op/input          forward/telemetry   gev (default 4G), independent -> KS test
+    op/event          forward/events      uniform:0,40, fifo            -> no reordering
+    op/camera         forward/camera      uniform:0,40, independent     -> reorders (control)
+    veh/event         backward/events     const:2, bernoulli:0.2        -> loss rate
+    veh/state         backward/telemetry  const:2, ge:p=0.05,r=0.25     -> bursty loss
+    veh/back          backward/waves      const:10, changed at run time -> reconfiguration
+    veh/camera        backward/camera     const:0, 1 MB/s cap           -> bandwidth queue
+
+Timing on this machine: it is a 2-vCPU VM shared with other work, on which
+even a plain 1 ms sleep loop is held up for up to ~130 ms a few times a
+minute (measured: p99.9 of the gap 70 ms). So timing assertions use robust
+statistics: the median error, and the 90th percentile with a looser bound; the
+bounds are stated at each assert. netem runs with SCHED_FIFO priority 10
+(``realtime_priority``), as its service would.
+"""
+
+import json
+import os
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from wavedrive.common import bus as bus_mod
+from wavedrive.common import config, keys, wire
+from wavedrive.common.delay import GevDelay, parse_delay
+from wavedrive.netem.cli import fit, query_control
+
+WAVEDRIVE = [sys.executable, "-m", "wavedrive.common"]
+VID = "t1"
+
+CONFIG = """
+vehicle_id = "t1"
+[netem]
+from_prefix = "tin"
+to_prefix = "tout"
+delay = "const:0"
+seed = 7
+realtime_priority = 10
+stats_period_s = 0.05
+[netem.forward.waves]
+delay = "const:20"
+[netem.forward.telemetry]
+delay = "gev"
+order = "independent"
+[netem.forward.events]
+delay = "uniform:0,40"
+[netem.forward.camera]
+delay = "uniform:0,40"
+order = "independent"
+[netem.backward.events]
+delay = "const:2"
+loss = "bernoulli:0.2"
+[netem.backward.telemetry]
+delay = "const:2"
+loss = "ge:p=0.05,r=0.25"
+[netem.backward.waves]
+delay = "const:10"
+[netem.backward.camera]
+bandwidth_bytes_s = 1e6
+"""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Collector:
+    """Every sample under tout/**: per key, (payload, t_recv_ns)."""
+
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.by_key: dict[str, list[tuple[bytes, int]]] = {}
+
+    def __call__(self, key, payload, t):
+        with self.lock:
+            self.by_key.setdefault(key, []).append((payload, t))
+
+    def take(self, key):
+        with self.lock:
+            return list(self.by_key.get(key, []))
+
+
+class Rig:
+    def __init__(self, tmp):
+        self.ep = f"tcp/127.0.0.1:{free_port()}"
+        self.cfg_path = tmp / "netem.toml"
+        text = CONFIG.replace('stats_period_s = 0.05', f'stats_period_s = 0.05\ntrace_csv = "{tmp / "trace.csv"}"')
+        self.cfg_path.write_text(text)
+        self.trace = tmp / "trace.csv"
+        self.summary = tmp / "netem.json"
+        # The test's own sessions are the measuring instrument: give their threads
+        # (created by zenoh.open below, inheriting this thread's policy) the same
+        # SCHED_FIFO priority as netem, so that other load on the machine does not
+        # show up as delay. Restored at close; without CAP_SYS_NICE, normal scheduling.
+        self._old_sched = (os.sched_getscheduler(0), os.sched_getparam(0))
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        except OSError:
+            pass
+        self.bus = bus_mod.ZenohBus(config.NetworkConfig(listen=[self.ep]))
+        self.got = Collector()
+        self.bus.subscribe("tout/**", self.got)
+        self.stats: list[wire.NetemStats] = []
+        self.bus.subscribe(f"wavedrive/{VID}/netem/stats", self._on_stats)
+        env = dict(os.environ)
+        env.pop("NOTIFY_SOCKET", None)
+        self.proc = subprocess.Popen([*WAVEDRIVE, "netem", "--config", str(self.cfg_path), "--connect", self.ep,
+                                      "--summary", str(self.summary)], env=env, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True)
+        reply = query_control(self.bus.session, VID, wire.NetemControl(), timeout=2.0, attempts=40)
+        assert reply is not None and reply.ok, "netem did not answer its control queryable"
+        self.policies = reply.policies
+
+    def _on_stats(self, key, payload, t):
+        msg = wire.decode(payload, wire.NetemStats)
+        assert not isinstance(msg, wire.Rejected), msg
+        self.stats.append(msg)
+
+    def send(self, suffix, n, spacing_s, size=64, stream=None):
+        """n samples on tin/t1/<suffix>: payload = (index, t_send_ns) + random bytes."""
+        key = f"tin/{VID}/{suffix}"
+        sent = []
+        rng = np.random.default_rng(len(suffix))
+        next_t = time.monotonic()
+        for i in range(n):
+            body = rng.bytes(size)
+            payload = struct.pack("<qq", i, time.monotonic_ns()) + body
+            self.bus.publish(key, payload, stream or keys.VEH_EVENT)  # reliable from the test side
+            sent.append(payload)
+            next_t += spacing_s
+            d = next_t - time.monotonic()
+            if d > 0:
+                time.sleep(d)
+        return sent
+
+    def received(self, suffix, wait_s=0.5, expect=None):
+        key = f"tout/{VID}/{suffix}"
+        t_end = time.monotonic() + wait_s
+        while time.monotonic() < t_end:
+            if expect is not None and len(self.got.take(key)) >= expect:
+                break
+            time.sleep(0.02)
+        out = []
+        for payload, t in self.got.take(key):
+            i, ts = struct.unpack("<qq", payload[:16])
+            out.append((i, ts, t, payload))
+        return out
+
+    def close(self):
+        self.proc.send_signal(signal.SIGTERM)
+        try:
+            out, err = self.proc.communicate(timeout=15)
+        finally:
+            self.bus.close()
+            self.restore()
+        return self.proc.returncode, err
+
+    def restore(self):
+        try:
+            os.sched_setscheduler(0, self._old_sched[0], self._old_sched[1])
+        except OSError:
+            pass
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    r = Rig(tmp_path_factory.mktemp("netem"))
+    yield r
+    if r.proc.poll() is None:
+        r.proc.kill()
+        r.proc.wait()
+        r.bus.close()
+    r.restore()
+
+
+def test_policies_come_from_the_config(rig):
+    lines = {p.split(" ")[0]: p for p in rig.policies}
+    assert "delay=const:20" in lines["forward/waves"] and "order=fifo" in lines["forward/waves"]
+    assert "delay=gev:xi=0.1,mu=57,sigma=8" in lines["forward/telemetry"] and "order=independent" in lines["forward/telemetry"]
+    assert "loss=ge:p=0.05,r=0.25" in lines["backward/telemetry"]
+    assert "bw=1e+06" in lines["backward/camera"]
+
+
+def test_constant_delay_within_a_millisecond_and_payload_untouched(rig):
+    sent = rig.send("op/fwd", 300, 0.005, stream=keys.FWD)
+    got = rig.received("op/fwd", expect=300)
+    time.sleep(0.2)  # the last stats message
+    assert len(got) >= 285  # waves use DROP congestion control: under load a few may go
+    for i, _, _, payload in got:
+        assert payload == sent[i]  # bytes forwarded untouched
+    err = np.array([(t - ts) / 1e6 - 20.0 for _, ts, t, _ in got])
+    # End to end: two loopback hops (~0.2 ms each) plus netem's scheduling error.
+    # The bound asserted: median within 1 ms. The 90th percentile also carries
+    # this test process's own stalls (not real-time; measured p90 0.5-3 ms at
+    # load 3-12 on the 2 vCPUs), so it gets 5 ms.
+    assert abs(np.median(err)) < 1.0, np.median(err)
+    assert np.percentile(err, 90) < 5.0, np.percentile(err, 90)
+    assert err.min() > -0.1  # never early
+    # netem's own account (stats telemetry): realized - scheduled, on its clock
+    # (measured at load 12: p50 0.02 ms, p90 0.08 ms). Asserted: p50 < 0.3, p90 < 1 ms.
+    recs = [r for s in rig.stats for r in s.records if r.key.endswith("op/fwd")]
+    assert len(recs) >= 285
+    own = np.array([r.realized_ms - r.scheduled_ms for r in recs])
+    assert np.median(own) < 0.3 and np.percentile(own, 90) < 1.0, (np.median(own), np.percentile(own, 90))
+    assert all(r.drawn_ms == 20.0 for r in recs)
+
+
+def test_gev_delays_pass_a_ks_test_against_the_configured_gev(rig):
+    rig.send("op/input", 500, 0.004)
+    got = rig.received("op/input", wait_s=1.0, expect=500)
+    assert len(got) >= 490
+    gev = parse_delay("gev").scipy()
+    # The delays netem realized (its stats telemetry: arrival to hand-over to Zenoh).
+    recs = [r for s in rig.stats for r in s.records if r.key.endswith("op/input")]
+    assert len(recs) == len(got) or len(recs) >= 490
+    realized = np.array([r.realized_ms for r in recs])
+    late = np.array([r.realized_ms - r.scheduled_ms > 1.0 for r in recs])
+    # A sample handed over more than 1 ms after its due time was held up by the
+    # machine (whole-VM stalls, see the module docstring), not by the model.
+    # Lateness does not depend on the drawn value, so the on-time samples are an
+    # unbiased subset: their delays must pass KS against the configured GEV, and
+    # no more than 10 % may be late (idle machine: none; at load 11-13: 2-4 %).
+    assert late.mean() < 0.10, late.mean()
+    ks = stats.kstest(realized[~late], gev.cdf)
+    assert ks.pvalue > 0.01, (ks.statistic, ks.pvalue, late.mean())
+    # ... and the test can fail: the same delays are far from a GEV 5 ms later.
+    assert stats.kstest(realized, GevDelay(0.1, 62.0, 8.0).scipy().cdf).pvalue < 1e-6
+    # End to end (the raw sessions' own clocks) the lower and middle quantiles sit on
+    # the GEV's: two loopback hops (0.4 ms idle) plus this test process's receive
+    # stalls, which at load 13 on the 2 vCPUs moved them by up to 1.7 ms; bound 3 ms.
+    # (A KS test of the end-to-end delays passed at load ~3 and failed at load 12,
+    # so it is not asserted here; `wavedrive bench netem` reports it.)
+    d = np.array([(t - ts) / 1e6 for _, ts, t, _ in got])
+    for q in (10, 25, 50):
+        assert -0.1 <= np.percentile(d, q) - gev.ppf(q / 100) < 3.0, (q, np.percentile(d, q), gev.ppf(q / 100))
+    # The order is independent: with 4 ms spacing and a 8 ms scale, samples overtake.
+    idx = [i for i, *_ in got]
+    assert sum(1 for a, b in zip(idx, idx[1:]) if b < a) > 20
+
+
+def test_fifo_never_reorders_and_independent_does(rig):
+    t = threading.Thread(target=rig.send, args=("op/camera", 300, 0.002))
+    t.start()
+    rig.send("op/event", 300, 0.002)
+    t.join()
+    fifo = rig.received("op/event", wait_s=1.0, expect=300)
+    indep = rig.received("op/camera", wait_s=0.2, expect=300)
+    assert [i for i, *_ in fifo] == list(range(300))
+    # FIFO holds a sample behind a later-drawn earlier one: no delay below its draw,
+    # and with uniform 0..40 ms at 2 ms spacing most samples are held.
+    d = np.array([(t - ts) / 1e6 for _, ts, t, _ in fifo])
+    assert d.min() >= 0 and np.median(d) > 25
+    idx = [i for i, *_ in indep]
+    assert sum(1 for a, b in zip(idx, idx[1:]) if b < a) > 50
+
+
+def test_loss_rates_match_their_specs(rig):
+    n = 2000
+    t = threading.Thread(target=rig.send, args=("veh/state", n, 0.0005))
+    t.start()
+    rig.send("veh/event", n, 0.0005)
+    t.join()
+    bern = rig.received("veh/event", wait_s=1.0, expect=int(0.8 * n) - 150)
+    ge = rig.received("veh/state", wait_s=0.3)
+    # Bernoulli p = 0.2: lost ~ Binomial(n, p), sd = sqrt(n p (1-p)) = 17.9; 4 sd.
+    lost = n - len(bern)
+    assert abs(lost - 0.2 * n) < 4 * np.sqrt(n * 0.2 * 0.8), lost
+    # Gilbert-Elliott p = 0.05, r = 0.25 (h = 0): mean loss p / (p + r) = 1/6, bursts
+    # of mean length 1 / r = 4. The chain's correlation (1 - p - r = 0.7) inflates the
+    # variance of the loss fraction by (1 + 0.7) / (1 - 0.7) = 5.7: sd = 0.0198; 4 sd.
+    kept = sorted(i for i, *_ in ge)
+    frac = 1 - len(kept) / n
+    assert abs(frac - 1 / 6) < 4 * 0.0198, frac
+    gaps = [b - a - 1 for a, b in zip(kept, kept[1:]) if b - a > 1]
+    assert 2.5 < np.mean(gaps) < 6.0, np.mean(gaps)  # bursty, unlike Bernoulli's mean run of 1.25
+
+
+def test_runtime_reconfiguration_takes_effect(rig):
+    rig.send("veh/back", 50, 0.005, stream=keys.BACK)
+    before = rig.received("veh/back", expect=50)
+    time.sleep(0.2)  # the stats records of these samples
+    bad = query_control(rig.bus.session, VID, wire.NetemControl(seq=1, direction="backward", delay="const:-5"), timeout=2)
+    assert bad is not None and not bad.ok and "negative" in bad.error
+    junk = rig.bus.session.get(f"wavedrive/{VID}/netem/control", payload=b"\xc1junk", timeout=2)
+    replies = [wire.decode(r.ok.payload.to_bytes()) for r in junk if r.ok is not None]
+    assert replies and not replies[0].ok and "malformed" in replies[0].error
+    reply = query_control(rig.bus.session, VID, wire.NetemControl(seq=2, direction="backward", stream="waves",
+                                                                 delay="const:60", reason="step"), timeout=2)
+    assert reply.ok and any(p.startswith("backward/waves delay=const:60") for p in reply.policies)
+    assert any(p.startswith("backward/events delay=const:2") for p in reply.policies)  # others untouched
+    n0 = len(before)
+    rig.send("veh/back", 50, 0.005, stream=keys.BACK)
+    after = rig.received("veh/back", wait_s=1.0, expect=n0 + 50)[n0:]
+    assert len(before) >= 40 and len(after) >= 40  # DROP congestion control: a few may go at load
+    time.sleep(0.2)
+    d0 = np.median([(t - ts) / 1e6 for _, ts, t, _ in before])
+    d1 = np.median([(t - ts) / 1e6 for _, ts, t, _ in after])
+    # End to end, the median (bound 5 ms: this process's stalls at load); netem's
+    # own records exactly: every sample before the change drew 10 ms, every one after 60.
+    assert abs(d0 - 10) < 5.0 and abs(d1 - 60) < 5.0, (d0, d1)
+    recs = sorted((r for s in rig.stats for r in s.records if r.key.endswith("veh/back")), key=lambda r: r.key_seq)
+    drawn = [r.drawn_ms for r in recs]
+    k = len(before)  # received by netem before the change (our puts are DROP too)
+    assert drawn[:k] == [10.0] * k and drawn[-len(after):] == [60.0] * len(after), drawn
+    assert abs(np.median([r.realized_ms for r in recs[-len(after):]]) - 60.0) < 1.0
+
+
+def test_bandwidth_cap_delays_large_frames_by_their_size(rig):
+    size = 50_000  # ~ a 640x480 JPEG; at 1 MB/s each takes 50 ms on the link
+    rig.send("veh/camera", 8, 0.0, size=size - 16, stream=keys.CAMERA)
+    got = rig.received("veh/camera", wait_s=1.5, expect=8)
+    assert [i for i, *_ in got] == list(range(8))
+    arrivals = np.array([(t - got[0][1]) / 1e6 for _, _, t, _ in got])
+    expected = 50.0 * np.arange(1, 9)
+    # netem's schedule (its stats records): frame i due 50 ms after frame i-1.
+    recs = sorted((r for s in rig.stats for r in s.records if r.key.endswith("veh/camera")), key=lambda r: r.key_seq)
+    due = np.array([r.t_in_ns / 1e6 + r.scheduled_ms for r in recs])
+    assert np.allclose(np.diff(due), 50.0, atol=0.01), np.diff(due)
+    # End to end: never before its slot; the median within 15 ms of it (the
+    # test's own puts of 8 x 50 kB and two loopback hops: 1-4 ms idle, 8 ms at load 11).
+    assert np.all(arrivals >= expected - 0.5), arrivals
+    assert np.median(arrivals - expected) < 15.0, arrivals
+
+
+def test_trace_csv_replays_and_fits(rig, tmp_path):
+    # Stop netem (clean SIGTERM) to flush its trace and summary.
+    code, err = rig.close()
+    assert code == 0, err[-2000:]
+    summ = json.loads(rig.summary.read_text())
+    assert summ["streams"]["backward/events"]["lost"] > 0 and summ["publish_errors"] == 0
+    assert summ["control_rejected"] == 2 and len(summ["changes"]) == 1 and "const:60" in summ["changes"][0]["change"]
+    assert "control #2" in err and "const:60" in err  # the change is logged
+    res = fit(str(rig.trace), key="op/input")
+    assert res["n"] >= 490
+    assert abs(res["xi"] - 0.1) < 0.15 and abs(res["mu_ms"] - 57) < 3 and abs(res["sigma_ms"] - 8) < 2, res
+    trace = parse_delay(f"trace:{rig.trace}")
+    assert trace.values_ms.size == summ["forwarded"]
+
+
+def test_fit_uses_scipy_shape_convention(tmp_path):
+    from scipy.stats import genextreme
+
+    x = genextreme(c=-0.25, loc=80.0, scale=12.0).rvs(5000, random_state=np.random.default_rng(3))
+    f = tmp_path / "d.csv"
+    f.write_text("delay_ms\n" + "\n".join(f"{v:.4f}" for v in x))
+    p = subprocess.run([*WAVEDRIVE, "netem", "fit", str(f), "--json"], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    res = json.loads(p.stdout)
+    assert abs(res["xi"] - 0.25) < 0.04 and abs(res["mu_ms"] - 80) < 1 and abs(res["sigma_ms"] - 12) < 1, res
+    m = parse_delay(res["spec"])  # the printed line is a valid spec
+    assert isinstance(m, GevDelay) and m.xi > 0
+
+
+def test_bad_netem_config_names_the_key(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[netem.forward.camera]\ndelay = "gauss:5"\n')
+    p = subprocess.run([*WAVEDRIVE, "netem", "--config", str(bad)], capture_output=True, text=True, timeout=30)
+    assert p.returncode == 2 and "netem.forward.camera.delay" in p.stderr and "gauss" in p.stderr, p.stderr
+
+
+def test_standalone_service_notifies_systemd(tmp_path):
+    sock_path = str(tmp_path / "notify")
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    srv.bind(sock_path)
+    srv.settimeout(15)
+    cfg = tmp_path / "n.toml"
+    cfg.write_text(f'vehicle_id = "svc"\n[network]\nlisten = ["tcp/127.0.0.1:{free_port()}"]\n[netem]\ndelay = "gev"\n')
+    env = dict(os.environ, NOTIFY_SOCKET=sock_path, WATCHDOG_USEC="400000")
+    p = subprocess.Popen([*WAVEDRIVE, "netem", "--config", str(cfg)], env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        seen = []
+        while "WATCHDOG=1" not in seen or not any(s.startswith("READY=1") for s in seen):
+            seen.append(srv.recv(256).decode())
+        p.send_signal(signal.SIGTERM)
+        while not seen[-1].startswith("STOPPING=1"):
+            seen.append(srv.recv(256).decode())
+        p.wait(timeout=10)
+        assert p.returncode == 0
+    finally:
+        if p.poll() is None:
+            p.kill()
+        srv.close()
