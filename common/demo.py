@@ -8,11 +8,12 @@ keyboard. Without one (or with ``--headless``): the scripted driver drives the
 lane change. A live status line goes to stderr; at the end a summary (or with
 ``--json`` one JSON object on stdout). Ctrl-C stops both children cleanly.
 
-Delay injection (issue 5): ``--delay SPEC`` puts ``wavedrive netem`` between
-the two ends, once that command exists: both ends then publish under
-`keys.NETEM_IN` and subscribe under `keys.NETEM_OUT`, and netem bridges the
-two key spaces (`netem_command` builds its command line). Without ``--delay``
-the ends talk directly.
+Delay injection (issue 5): ``wavedrive netem`` sits between the two ends,
+by default with the 4G GEV delay (``--delay gev``, median 60 ms each way;
+``--delay-back SPEC`` gives the vehicle -> operator direction its own model):
+both ends then publish under `keys.NETEM_IN` and subscribe under
+`keys.NETEM_OUT`, and netem bridges the two key spaces (`netem_command`
+builds its command line). With ``--delay none`` the ends talk directly.
 """
 
 from __future__ import annotations
@@ -45,7 +46,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", choices=("full", "scale"), default="full")
     p.add_argument("--controller", default="rbfn", help="tracking controller on the vehicle")
     p.add_argument("--driver", choices=("auto", "joystick", "keyboard", "scripted"), default="auto")
-    p.add_argument("--delay", metavar="SPEC", help="put netem between the ends with this delay model (e.g. gev, const:100); needs `wavedrive netem`")
+    p.add_argument("--delay", metavar="SPEC", default="gev", help="netem between the ends with this delay model (default gev: the 4G GEV, median 60 ms; e.g. const:100); 'none': no netem")
+    p.add_argument("--delay-back", metavar="SPEC", help="vehicle -> operator delay model (default: the same as --delay)")
     p.add_argument("--no-camera", action="store_true", help="do not stream camera frames")
     p.add_argument("--camera-size", default="640x480", metavar="WxH", help="camera frame size")
     p.add_argument("--camera-fps", type=float, default=30.0, metavar="FPS")
@@ -82,10 +84,14 @@ def netem_available() -> bool:
     return "netem" in COMMANDS
 
 
-def netem_command(delay: str, endpoint: str, vehicle_id: str) -> list[str]:
+def netem_command(delay: str, endpoint: str, vehicle_id: str, delay_back: str | None = None,
+                  extra: tuple[str, ...] = ()) -> list[str]:
     """The netem process between the ends (issue 5's command-line contract)."""
-    return [sys.executable, "-m", "wavedrive.common", "netem", "--from", f"{keys.NETEM_IN}/{vehicle_id}",
-            "--to", f"{keys.NETEM_OUT}/{vehicle_id}", "--delay", delay, "--connect", endpoint]
+    cmd = [sys.executable, "-m", "wavedrive.common", "netem", "--from", f"{keys.NETEM_IN}/{vehicle_id}",
+           "--to", f"{keys.NETEM_OUT}/{vehicle_id}", "--delay", delay, "--connect", endpoint, "--vehicle-id", vehicle_id]
+    if delay_back:
+        cmd += ["--delay-back", delay_back]
+    return cmd + list(extra)
 
 
 def _net_config_file(tmp: str, via_netem: bool) -> str:
@@ -104,6 +110,8 @@ def run(args: argparse.Namespace) -> int:
         print("wavedrive demo: the keyboard needs a window; use --driver scripted", file=sys.stderr)
         return 2
     duration = args.duration or (20.0 if headless else 0.0)
+    if args.delay and args.delay.strip().lower() == "none":
+        args.delay = None
     if args.delay and not netem_available():
         print("wavedrive demo: --delay needs the `wavedrive netem` command, which this build does not have", file=sys.stderr)
         return 2
@@ -114,6 +122,9 @@ def run(args: argparse.Namespace) -> int:
         return 2
     port = _free_port()
     ep = f"tcp/127.0.0.1:{port}"
+    # Zenoh peers do not route for each other: netem listens too, and the
+    # operator (and the status line) connect to both, so every pair has a link.
+    netem_ep = f"tcp/127.0.0.1:{_free_port()}" if args.delay else None
     env = dict(os.environ)
     env.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
     if headless:
@@ -129,6 +140,7 @@ def run(args: argparse.Namespace) -> int:
             dst.write(f"[camera]\nwidth = {w}\nheight = {h}\nfps = {args.camera_fps}\n")
         veh_summary = os.path.join(tmp, "vehicle.json")
         op_summary = os.path.join(tmp, "operator.json")
+        netem_summary = os.path.join(tmp, "netem.json")
         vehicle = [*py, "vehicle", "--config", veh_cfg, "--vehicle-id", args.vehicle_id, "--listen", ep,
                    "--backend", "sim", "--preset", args.preset, "--controller", args.controller,
                    "--scenario", args.scenario, "--speed", str(args.speed), "--summary", veh_summary]
@@ -137,6 +149,8 @@ def run(args: argparse.Namespace) -> int:
         operator = [*py, "operator", "--config", cfg_path, "--vehicle-id", args.vehicle_id, "--connect", ep,
                     "--driver", driver, "--scenario", args.scenario, "--speed", str(args.speed),
                     "--preset", args.preset, "--summary", op_summary]
+        if netem_ep:
+            operator += ["--connect", netem_ep]
         if headless:
             operator.append("--headless")
         if duration:
@@ -156,10 +170,11 @@ def run(args: argparse.Namespace) -> int:
         try:
             procs["vehicle"] = subprocess.Popen(vehicle, env=env, stdin=subprocess.DEVNULL, start_new_session=True)
             if args.delay:
-                procs["netem"] = subprocess.Popen(netem_command(args.delay, ep, args.vehicle_id), env=env,
+                procs["netem"] = subprocess.Popen(netem_command(args.delay, ep, args.vehicle_id, args.delay_back,
+                                                                ("--summary", netem_summary, "--listen", netem_ep)), env=env,
                                                   stdin=subprocess.DEVNULL, start_new_session=True)
             procs["operator"] = subprocess.Popen(operator, env=env, stdin=subprocess.DEVNULL, start_new_session=True)
-            status = None if args.quiet else _Status(ep, args.vehicle_id, bool(args.delay))
+            status = None if args.quiet else _Status(ep, args.vehicle_id, bool(args.delay), netem_ep)
             try:
                 while not stop["flag"]:
                     if procs["operator"].poll() is not None:
@@ -190,7 +205,10 @@ def run(args: argparse.Namespace) -> int:
         elapsed = time.monotonic() - t0
         veh = _read(veh_summary)
         op = _read(op_summary)
+        nt = _read(netem_summary)
     result = summarise(veh, op, elapsed)
+    if nt:
+        result["netem_summary"] = nt
     result["driver"] = driver
     result["headless"] = headless
     result["netem"] = bool(args.delay)
@@ -253,12 +271,12 @@ def summarise(veh: dict, op: dict, elapsed: float) -> dict:
 class _Status:
     """The live status line, from the vehicle's state telemetry (its own session)."""
 
-    def __init__(self, endpoint: str, vehicle_id: str, via_netem: bool) -> None:
+    def __init__(self, endpoint: str, vehicle_id: str, via_netem: bool, netem_endpoint: str | None = None) -> None:
         from wavedrive.common import bus as bus_mod
         from wavedrive.common import config, wire
 
         self.wire = wire
-        net = config.NetworkConfig(connect=[endpoint])
+        net = config.NetworkConfig(connect=[endpoint] + ([netem_endpoint] if netem_endpoint else []))
         self.bus = bus_mod.ZenohBus(net)
         prefix = keys.NETEM_OUT if via_netem else keys.DEFAULT_PREFIX
         k = keys.Keys(vehicle_id, prefix, prefix)

@@ -398,3 +398,20 @@ def test_standalone_service_notifies_systemd(tmp_path):
         if p.poll() is None:
             p.kill()
         srv.close()
+
+
+def test_demo_runs_through_netem_with_the_default_gev():
+    env = dict(os.environ, SDL_VIDEODRIVER="dummy", SDL_AUDIODRIVER="dummy")
+    env.pop("NOTIFY_SOCKET", None)
+    p = subprocess.run([*WAVEDRIVE, "demo", "--headless", "--duration", "4", "--json", "--quiet", "--no-camera"],
+                       env=env, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr[-3000:]
+    d = json.loads(p.stdout.strip().splitlines()[-1])
+    assert d["netem"] and d["exit_codes"] == {"vehicle": 0, "netem": 0, "operator": 0}
+    assert d["control_msgs_received"] > 150 and d["back_msgs_received"] > 150
+    n = d["netem_summary"]
+    assert "forward/waves delay=gev:xi=0.1,mu=57,sigma=8" in " ".join(n["policies"])
+    # Both ways near the default GEV's median of 60 ms (the endpoints' own estimate
+    # from round trips, and netem's record); generous: 4 s at 50 Hz on a busy machine.
+    assert 50 < d["delay_fwd_ms_p50"] < 75 and 50 < d["delay_back_ms_p50"] < 75, d
+    assert 55 < n["delay_fwd_ms_p50"] < 70 and 55 < n["delay_back_ms_p50"] < 70, n

@@ -131,7 +131,7 @@ def test_malformed_payloads_on_every_subscribed_key_are_counted_and_survived(tmp
 
 
 def test_headless_demo_prints_its_json(child_env):
-    p = subprocess.run([*WAVEDRIVE, "demo", "--headless", "--duration", "4", "--json", "--quiet"],
+    p = subprocess.run([*WAVEDRIVE, "demo", "--headless", "--duration", "4", "--json", "--quiet", "--delay", "none"],
                        env=child_env, capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr[-3000:]
     d = json.loads(p.stdout.strip().splitlines()[-1])
