@@ -30,7 +30,9 @@ COMMANDS: dict[str, tuple[object, str]] = {
         "benchmarks (print what they measure)",
     ),
     "experiment": (
-        {},
+        {
+            "live": ("wavedrive.netem.experiment", "a scenario driven by vehicle, netem and operator processes over Zenoh, vs the simulator"),
+        },
         "paper experiments and studies",
     ),
 }

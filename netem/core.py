@@ -30,9 +30,9 @@ Timing of one sample arriving at t_in with size S bytes (all ns on one clock)::
 
 Seeding (repeatable runs; the wave streams match the simulator). From one
 seed, ``SeedSequence(seed, spawn_key=(i,))`` gives each random stream: the
-forward and backward wave delays use i = 0 and 1 and the backward camera
-delay i = 2, which are the generators `wavedrive.vehicle.sim.simulate` draws
-its forward, backward and camera-view delays from; so the k-th wave through
+forward and backward wave delays use i = 0 and 1 and the backward telemetry
+(the vehicle state the scripted driver sees) i = 2, which are the generators
+`wavedrive.vehicle.sim.simulate` draws its forward, backward and view delays from; so the k-th wave through
 netem gets the simulator's k-th draw for the same seed. Every other policy's
 delay uses i = 10 + index and every loss model i = 100 + index.
 """
@@ -58,7 +58,7 @@ _CLASS_OF_STREAM = {"fwd": "waves", "back": "waves", "camera": "camera", "event"
                     "state": "telemetry", "input": "telemetry"}
 
 #: spawn_key of each policy's delay generator (see the module docstring).
-_DELAY_SPAWN = {"forward/waves": 0, "backward/waves": 1, "backward/camera": 2}
+_DELAY_SPAWN = {"forward/waves": 0, "backward/waves": 1, "backward/telemetry": 2}
 
 
 class PolicyError(ValueError):
