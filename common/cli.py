@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[object, str]] = {
         {
             "sim": ("wavedrive.vehicle.bench", "simulator speed and RBFN controller step time"),
             "transport": ("wavedrive.common.bench_transport", "control latency, camera latency, loop jitter, RSS over Zenoh"),
+            "netem": ("wavedrive.netem.bench", "netem fidelity: scheduled vs realized delay, KS test against the GEV, with waves and camera flowing"),
         },
         "benchmarks (print what they measure)",
     ),

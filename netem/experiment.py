@@ -25,7 +25,10 @@ simulation by the processes' timing: the operator's script clock starts at
 its first backward wave, one backward delay before the vehicle's first
 arming; the 50 Hz loops of the two processes are not phase-locked (sampling
 adds up to one period of extra delay each way); and a loaded machine delays
-periods. `TOLERANCE` states how close the two must be (tested).
+periods. With ``--realtime PRIO`` (default 10) all three processes run at that
+SCHED_FIFO priority (netem itself, the ends through ``chrt``), so that other
+work on a shared machine disturbs them less. `TOLERANCE` states how close the
+two must be (tested).
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ import argparse
 import json
 import math
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -47,10 +51,20 @@ import numpy as np
 from wavedrive.common import keys
 
 #: Agreement of a live run with `simulate` for the same scenario, seed and
-#: delays: |live - sim| bounds per metric, established on lateral 60 km/h runs
-#: with gev and const delays and a 60 -> 300 ms step, 10-15 s long, on the
-#: shared 2-vCPU machine (see the issue note for the measured differences).
-TOLERANCE = {"l1_m": 0.10, "h1_kmh": 1.0, "max_speed_error_kmh": 1.5, "max_lateral_error_m": 0.15}
+#: delays: bounds on |live - sim| per metric. Established from 15 runs, 12-15 s
+#: each, on the shared 2-vCPU VM at load 7-10 (lateral 60 km/h with gev,
+#: const:60 and a 60 -> 300 ms step at 5 s, seeds 0 and 1; longitudinal 60 km/h
+#: with gev). Measured |live - sim|, realtime priority on: l1 <= 0.016 m (0.055
+#: without it), max lateral error <= 0.03 m, delay medians <= 2.1 ms (gev; the
+#: live draws include the samples before arming), h1 2.05 km/h, max speed
+#: error 2.2-3.5 km/h (2.0-5.7 without realtime). The lateral path agrees
+#: closely; the speed figures do not: the live car dips ~2 km/h in its first
+#: second (the ends' start-up, not the delay) and on every stall of a loaded
+#: machine (vehicle loop p99 period error 15-28 ms in these runs), which the
+#: simulator (0.15 km/h) has neither of. Settling times (t1, t2) into the 5 cm /
+#: 0.5 km/h bands are too sensitive to either to be compared.
+TOLERANCE = {"l1_m": 0.06, "max_lateral_error_m": 0.05, "h1_kmh": 3.0, "max_speed_error_kmh": 4.0,
+             "delay_fwd_ms_p50": 3.0, "delay_back_ms_p50": 3.0}
 
 
 class StepDelay:
@@ -120,7 +134,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of netem's draws (and of the simulation compared)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="seconds of driving (default: the scenario's)")
     p.add_argument("--camera", action="store_true", help="also stream camera frames through netem")
-    p.add_argument("--realtime", type=int, default=10, metavar="PRIO", help="netem's SCHED_FIFO priority (0: normal scheduling)")
+    p.add_argument("--realtime", type=int, default=10, metavar="PRIO",
+                   help="SCHED_FIFO priority of netem, vehicle and operator (via chrt; 0: normal scheduling)")
     p.add_argument("--no-sim", action="store_true", help="do not run the deterministic simulation for comparison")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--vehicle-id", default="exp", help="vehicle id (key namespace)")
@@ -217,7 +232,13 @@ def run_once(scenario_name: str, speed: float, delay: str, delay_back: str | Non
                     "--connect", ep_n, "--driver", "scripted", "--scenario", scenario_name, "--speed", str(speed),
                     "--preset", preset, "--headless", "--duration", str(duration), "--summary", path("operator.json")]
 
+        rt = []
+        if realtime and shutil.which("chrt") and subprocess.run(["chrt", "-f", str(int(realtime)), "true"]).returncode == 0:
+            rt = ["chrt", "-f", str(int(realtime))]  # the ends' 50 Hz loops get the same priority as netem's timer
+
         def start(name, cmd):
+            if name != "netem":
+                cmd = rt + cmd
             logs[name] = path(f"{name}.log")
             procs[name] = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                            stderr=open(logs[name], "w"), start_new_session=True)
@@ -295,7 +316,7 @@ def run_once(scenario_name: str, speed: float, delay: str, delay_back: str | Non
         "delay": fwd_model.spec(), "delay_back": parse_delay(back_spec).spec(),
         "delay_steps": sent_steps, "duration_s": duration, "wall_s": round(wall, 2),
         "netem_error_ms_p50": nt.get("error_ms_p50"), "netem_error_ms_p99": nt.get("error_ms_p99"),
-        "netem_changes": nt.get("changes", []), "exit_codes": codes,
+        "netem_changes": nt.get("changes", []), "netem_streams": streams, "exit_codes": codes,
         "loop_period_error_ms_p99": veh.get("loop_period_error_ms_p99"),
         "control_msgs_sent": op.get("control_msgs_sent"), "control_msgs_received": veh.get("control_msgs_received"),
     })

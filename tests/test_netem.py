@@ -415,3 +415,32 @@ def test_demo_runs_through_netem_with_the_default_gev():
     # from round trips, and netem's record); generous: 4 s at 50 Hz on a busy machine.
     assert 50 < d["delay_fwd_ms_p50"] < 75 and 50 < d["delay_back_ms_p50"] < 75, d
     assert 55 < n["delay_fwd_ms_p50"] < 70 and 55 < n["delay_back_ms_p50"] < 70, n
+
+
+def test_live_experiment_with_a_delay_step_agrees_with_the_simulator():
+    from wavedrive.netem.experiment import TOLERANCE
+
+    env = dict(os.environ, SDL_VIDEODRIVER="dummy")
+    env.pop("NOTIFY_SOCKET", None)
+    p = subprocess.run([*WAVEDRIVE, "experiment", "live", "lateral", "--speed", "60", "--delay", "const:60",
+                        "--delay-step", "4:const:300", "--duration", "7", "--json"],
+                       env=env, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr[-3000:]
+    d = json.loads(p.stdout)
+    lv, sim = d["live"], d["sim"]
+    assert lv["exit_codes"] == {"vehicle": 0, "netem": 0, "operator": 0}
+    # The step was sent at scenario time 4 s and netem changed every policy.
+    (step,) = lv["delay_steps"]
+    assert step["ok"] and 4.0 <= step["sent_at_s"] < 4.3
+    assert len(lv["netem_changes"]) == 8 and all("const:300" in c["change"] for c in lv["netem_changes"])
+    w = lv["netem_streams"]["forward/waves"]
+    assert w["drawn_ms_p50"] == 60.0 and w["drawn_ms_max"] == 300.0
+    assert 290 < lv["delay_fwd_ms_p99"] and 290 < lv["delay_back_ms_p99"]
+    # The lane change was driven, and the live result agrees with simulate() for
+    # the same scenario, seed and delay schedule within the established tolerance.
+    assert lv["state_samples"] > 200 and lv["control_msgs_received"] > 250
+    assert 0 < lv["l1_m"] < 0.5 and lv["max_lateral_error_m"] < 0.5
+    for k, tol in TOLERANCE.items():
+        if k in d["diff"]:
+            assert abs(d["diff"][k]) <= tol, (k, lv.get(k), sim.get(k), tol)
+    assert d["within_tolerance"]
