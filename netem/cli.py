@@ -128,22 +128,23 @@ def set_realtime(priority: int) -> bool:
 
 def send_control(cfg: config.Config, msg, timeout: float = 5.0):
     """Send one `wire.NetemControl` to the netem of ``cfg.vehicle_id``; returns
-    its `wire.NetemControlReply` (None if no netem answered in time)."""
+    its `wire.NetemControlReply` (None if no netem answered within ``timeout``)."""
     from wavedrive.common import bus as bus_mod
-    from wavedrive.common import wire
-    from wavedrive.netem.bridge import control_key
 
     with bus_mod.ZenohBus(cfg.network) as bus:
-        return query_control(bus.session, cfg.vehicle_id, msg, timeout)
+        return query_control(bus.session, cfg.vehicle_id, msg, timeout=min(1.0, timeout),
+                             attempts=max(1, int(timeout / 1.1)))
 
 
 def query_control(session, vehicle_id: str, msg, timeout: float = 5.0, attempts: int = 1):
-    """One control query on an open Zenoh ``session`` (retried ``attempts``
-    times, e.g. while the session is still connecting)."""
+    """One control query on an open Zenoh ``session``, asked up to ``attempts``
+    times (a fresh session may not have reached netem yet; asking again is
+    harmless: a change to what is already in force changes nothing)."""
     from wavedrive.common import wire
     from wavedrive.netem.bridge import control_key
 
-    for _ in range(max(1, attempts)):
+    for i in range(max(1, attempts)):
+        t0 = time.monotonic()
         replies = session.get(control_key(vehicle_id), payload=wire.encode(msg), timeout=timeout)
         for reply in replies:
             if reply.ok is None:
@@ -151,7 +152,8 @@ def query_control(session, vehicle_id: str, msg, timeout: float = 5.0, attempts:
             out = wire.decode(reply.ok.payload.to_bytes(), wire.NetemControlReply)
             if isinstance(out, wire.NetemControlReply):
                 return out
-        time.sleep(0.2)
+        if i + 1 < attempts:
+            time.sleep(max(0.1, min(1.0, timeout) - (time.monotonic() - t0)))
     return None
 
 

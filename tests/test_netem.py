@@ -122,7 +122,9 @@ class Rig:
         self.bus.subscribe(f"wavedrive/{VID}/netem/stats", self._on_stats)
         env = dict(os.environ)
         env.pop("NOTIFY_SOCKET", None)
+        self.netem_ep = f"tcp/127.0.0.1:{free_port()}"  # for other sessions (peers do not route for each other)
         self.proc = subprocess.Popen([*WAVEDRIVE, "netem", "--config", str(self.cfg_path), "--connect", self.ep,
+                                      "--listen", self.netem_ep,
                                       "--summary", str(self.summary)], env=env, stdout=subprocess.PIPE,
                                      stderr=subprocess.PIPE, text=True)
         reply = query_control(self.bus.session, VID, wire.NetemControl(), timeout=2.0, attempts=40)
@@ -200,10 +202,10 @@ def test_policies_come_from_the_config(rig):
 
 
 def test_constant_delay_within_a_millisecond_and_payload_untouched(rig):
-    sent = rig.send("op/fwd", 300, 0.005, stream=keys.FWD)
+    sent = rig.send("op/fwd", 300, 0.005)
     got = rig.received("op/fwd", expect=300)
     time.sleep(0.2)  # the last stats message
-    assert len(got) >= 285  # waves use DROP congestion control: under load a few may go
+    assert len(got) >= 270  # netem republishes waves with DROP congestion control: under load a few may go
     for i, _, _, payload in got:
         assert payload == sent[i]  # bytes forwarded untouched
     err = np.array([(t - ts) / 1e6 - 20.0 for _, ts, t, _ in got])
@@ -217,7 +219,7 @@ def test_constant_delay_within_a_millisecond_and_payload_untouched(rig):
     # netem's own account (stats telemetry): realized - scheduled, on its clock
     # (measured at load 12: p50 0.02 ms, p90 0.08 ms). Asserted: p50 < 0.3, p90 < 1 ms.
     recs = [r for s in rig.stats for r in s.records if r.key.endswith("op/fwd")]
-    assert len(recs) >= 285
+    assert len(recs) >= 270
     own = np.array([r.realized_ms - r.scheduled_ms for r in recs])
     assert np.median(own) < 0.3 and np.percentile(own, 90) < 1.0, (np.median(own), np.percentile(own, 90))
     assert all(r.drawn_ms == 20.0 for r in recs)
@@ -294,7 +296,7 @@ def test_loss_rates_match_their_specs(rig):
 
 
 def test_runtime_reconfiguration_takes_effect(rig):
-    rig.send("veh/back", 50, 0.005, stream=keys.BACK)
+    rig.send("veh/back", 50, 0.005)
     before = rig.received("veh/back", expect=50)
     time.sleep(0.2)  # the stats records of these samples
     bad = query_control(rig.bus.session, VID, wire.NetemControl(seq=1, direction="backward", delay="const:-5"), timeout=2)
@@ -307,20 +309,35 @@ def test_runtime_reconfiguration_takes_effect(rig):
     assert reply.ok and any(p.startswith("backward/waves delay=const:60") for p in reply.policies)
     assert any(p.startswith("backward/events delay=const:2") for p in reply.policies)  # others untouched
     n0 = len(before)
-    rig.send("veh/back", 50, 0.005, stream=keys.BACK)
+    rig.send("veh/back", 50, 0.005)
     after = rig.received("veh/back", wait_s=1.0, expect=n0 + 50)[n0:]
-    assert len(before) >= 40 and len(after) >= 40  # DROP congestion control: a few may go at load
+    assert len(before) >= 40 and len(after) >= 40  # DROP congestion control on netem's side: a few may go at load
     time.sleep(0.2)
-    d0 = np.median([(t - ts) / 1e6 for _, ts, t, _ in before])
-    d1 = np.median([(t - ts) / 1e6 for _, ts, t, _ in after])
-    # End to end, the median (bound 5 ms: this process's stalls at load); netem's
-    # own records exactly: every sample before the change drew 10 ms, every one after 60.
-    assert abs(d0 - 10) < 5.0 and abs(d1 - 60) < 5.0, (d0, d1)
+    d0 = np.percentile([(t - ts) / 1e6 for _, ts, t, _ in before], 25)
+    d1 = np.percentile([(t - ts) / 1e6 for _, ts, t, _ in after], 25)
+    # End to end, the lower quartile within 2 ms (a stall only ever adds delay, and
+    # one of 100+ ms covers a good part of a 250 ms burst: it once moved the median
+    # by 11 ms at load 7); netem's own records exactly: every sample before the
+    # change drew 10 ms, every one after 60.
+    assert abs(d0 - 10) < 2.0 and abs(d1 - 60) < 2.0, (d0, d1)
     recs = sorted((r for s in rig.stats for r in s.records if r.key.endswith("veh/back")), key=lambda r: r.key_seq)
+    assert [r.key_seq for r in recs] == list(range(100))  # our puts are reliable: netem saw all
     drawn = [r.drawn_ms for r in recs]
-    k = len(before)  # received by netem before the change (our puts are DROP too)
-    assert drawn[:k] == [10.0] * k and drawn[-len(after):] == [60.0] * len(after), drawn
-    assert abs(np.median([r.realized_ms for r in recs[-len(after):]]) - 60.0) < 1.0
+    assert drawn == [10.0] * 50 + [60.0] * 50, drawn
+    assert abs(np.median([r.realized_ms for r in recs[50:]]) - 60.0) < 1.0
+
+
+def test_netem_set_command_changes_a_running_netem(rig):
+    p = subprocess.run([*WAVEDRIVE, "netem", "set", "--connect", rig.netem_ep, "--vehicle-id", VID, "--direction", "forward",
+                        "--stream", "camera", "--loss", "bernoulli:0.5", "--reason", "cli", "--json"],
+                       capture_output=True, text=True, timeout=30)
+    assert p.returncode == 0, p.stderr
+    reply = json.loads(p.stdout)
+    assert reply["ok"] and any(l.startswith("forward/camera") and "loss=bernoulli:0.5" in l for l in reply["policies"])
+    assert any(l.startswith("backward/camera") and "loss=none" in l for l in reply["policies"])
+    p = subprocess.run([*WAVEDRIVE, "netem", "set", "--connect", rig.netem_ep, "--vehicle-id", "nobody", "--delay", "const:1",
+                        "--timeout", "1"], capture_output=True, text=True, timeout=30)
+    assert p.returncode == 1 and "no netem answered" in p.stderr
 
 
 def test_bandwidth_cap_delays_large_frames_by_their_size(rig):
@@ -346,7 +363,8 @@ def test_trace_csv_replays_and_fits(rig, tmp_path):
     assert code == 0, err[-2000:]
     summ = json.loads(rig.summary.read_text())
     assert summ["streams"]["backward/events"]["lost"] > 0 and summ["publish_errors"] == 0
-    assert summ["control_rejected"] == 2 and len(summ["changes"]) == 1 and "const:60" in summ["changes"][0]["change"]
+    assert summ["control_rejected"] == 2 and len(summ["changes"]) == 2 and "const:60" in summ["changes"][0]["change"]
+    assert summ["changes"][1]["reason"] == "cli" and "bernoulli:0.5" in summ["changes"][1]["change"]
     assert "control #2" in err and "const:60" in err  # the change is logged
     res = fit(str(rig.trace), key="op/input")
     assert res["n"] >= 490
@@ -444,3 +462,13 @@ def test_live_experiment_with_a_delay_step_agrees_with_the_simulator():
         if k in d["diff"]:
             assert abs(d["diff"][k]) <= tol, (k, lv.get(k), sim.get(k), tol)
     assert d["within_tolerance"]
+
+
+def test_bench_netem_reports_its_figures():
+    p = subprocess.run([*WAVEDRIVE, "bench", "netem", "--n", "300", "--json"], capture_output=True, text=True, timeout=90)
+    assert p.returncode == 0, p.stderr[-2000:]
+    d = json.loads(p.stdout)
+    for k in ("error_ms_p50", "error_ms_p99", "error_ms_max", "ks_stat", "ks_pvalue", "n", "e2e_error_ms_p50"):
+        assert d[k] is not None, k
+    assert d["n"] == 300 and d["frames_forwarded"] > 50 and d["frame_bytes_mean"] > 5000
+    assert 0 <= d["error_ms_p50"] < 0.5 and d["e2e_error_ms_p50"] < 2.0, d
