@@ -342,7 +342,7 @@ def test_netem_set_command_changes_a_running_netem(rig):
 
 def test_bandwidth_cap_delays_large_frames_by_their_size(rig):
     size = 50_000  # ~ a 640x480 JPEG; at 1 MB/s each takes 50 ms on the link
-    rig.send("veh/camera", 8, 0.0, size=size - 16, stream=keys.CAMERA)
+    rig.send("veh/camera", 8, 0.0, size=size - 16)  # reliable puts: DROP would shed a back-to-back burst
     got = rig.received("veh/camera", wait_s=1.5, expect=8)
     assert [i for i, *_ in got] == list(range(8))
     arrivals = np.array([(t - got[0][1]) / 1e6 for _, _, t, _ in got])

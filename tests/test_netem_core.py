@@ -1,0 +1,129 @@
+"""netem's pure core on a virtual clock: routing, FIFO, bandwidth queue, loss, control, seeding."""
+
+import numpy as np
+import pytest
+
+from wavedrive.common import config
+from wavedrive.common.delay import parse_delay
+from wavedrive.netem.core import PolicyError, Scheduler, classify, make_policy, policies_from_config
+from wavedrive.netem.experiment import StepDelay, parse_step
+
+MS = 1_000_000
+
+
+def sched(**netem) -> Scheduler:
+    cfg = config.merge(config.Config(), {"netem": {"from_prefix": "in", "to_prefix": "out", **netem}})
+    return Scheduler(policies_from_config(cfg.netem), "in", "out")
+
+
+def test_keys_fall_under_their_direction_and_stream_class():
+    assert classify("in/car1/op/fwd") == ("forward", "waves")
+    assert classify("in/car1/veh/back") == ("backward", "waves")
+    assert classify("in/car1/veh/camera") == ("backward", "camera")
+    assert classify("in/car1/veh/state") == ("backward", "telemetry")
+    assert classify("in/car1/op/event") == ("forward", "events")
+    assert classify("in/car1/whatever") == ("forward", "telemetry")
+    assert classify("in") == ("forward", "telemetry")
+
+
+def test_stream_settings_override_direction_and_defaults():
+    cfg = config.loads('[netem]\ndelay = "const:5"\n[netem.backward]\ndelay = "const:7"\norder = "independent"\n'
+                       '[netem.backward.camera]\ndelay = "const:9"\nbandwidth_bytes_s = 1000.0\n')
+    p = policies_from_config(cfg.netem)
+    assert p["forward/waves"].delay.ms == 5 and p["forward/waves"].order == "fifo"
+    assert p["backward/waves"].delay.ms == 7 and p["backward/waves"].order == "independent"
+    assert p["backward/camera"].delay.ms == 9 and p["backward/camera"].bandwidth == 1000.0
+    assert p["backward/camera"].order == "independent"
+
+
+def test_bad_spec_names_the_config_key():
+    cfg = config.loads('[netem.backward.events]\nloss = "bernoulli:1.5"\n')
+    with pytest.raises(PolicyError, match=r"netem\.backward\.events\.loss"):
+        policies_from_config(cfg.netem)
+
+
+def test_constant_delay_and_prefix_swap():
+    s = sched(delay="const:20")
+    it = s.admit("in/car1/op/fwd", b"abc", 1000 * MS)
+    assert it.out_key == "out/car1/op/fwd" and it.due_ns == 1020 * MS and it.payload == b"abc"
+    assert s.pop_due(1019 * MS) == [] and s.pop_due(1020 * MS) == [it]
+
+
+def test_fifo_never_overtakes_and_independent_does():
+    n = 400
+    for order, expect_reorder in (("fifo", False), ("independent", True)):
+        s = sched(delay="uniform:0,40", order=order)
+        for i in range(n):
+            s.admit("in/c/op/fwd", bytes([i % 256]), i * 2 * MS)
+        out = s.pop_due(10**12)
+        seqs = [it.seq for it in out]
+        assert (seqs != sorted(seqs)) == expect_reorder
+        assert all(it.due_ns >= it.t_in_ns + it.drawn_ns for it in out)  # never earlier than drawn
+
+
+def test_fifo_is_per_key():
+    s = sched(delay="const:0")
+    s.policies["forward/waves"].delay = parse_delay("const:100")
+    a = s.admit("in/c/op/fwd", b"", 0)
+    b = s.admit("in/c/op/input", b"", 1 * MS)  # another key, another policy: not held behind a
+    assert b.due_ns == 1 * MS < a.due_ns
+
+
+def test_bandwidth_queue_delays_by_size():
+    s = sched(delay="const:10", bandwidth_bytes_s=1e6)
+    items = [s.admit("in/c/veh/camera", b"x" * 50_000, 0) for _ in range(3)]
+    assert [it.due_ns for it in items] == [60 * MS, 110 * MS, 160 * MS]  # 50 ms each on the link, then 10 ms
+    late = s.admit("in/c/veh/camera", b"x" * 1000, 500 * MS)  # the link is idle again by then
+    assert late.due_ns == 500 * MS + 1 * MS + 10 * MS
+
+
+def test_loss_is_counted_per_policy():
+    s = sched(delay="const:1", loss="bernoulli:0.3", seed=4)
+    kept = sum(s.admit("in/c/op/event", b"", i) is not None for i in range(10_000))
+    assert s.count.lost == 10_000 - kept and s.count.lost_by_policy == {"forward/events": s.count.lost}
+    assert abs(s.count.lost / 10_000 - 0.3) < 4 * np.sqrt(0.3 * 0.7 / 10_000)
+
+
+def test_queue_limit_drops_and_counts():
+    s = Scheduler({**policies_from_config(config.Config().netem)}, "wavedrive-netem/in", "wavedrive-netem/out", max_queue=5)
+    out = [s.admit("wavedrive-netem/in/c/op/fwd", b"", 0) for _ in range(8)]
+    assert sum(o is not None for o in out) == 5 and s.count.overflow == 3
+
+
+def test_apply_is_all_or_nothing_and_filters():
+    s = sched(delay="const:5")
+    before = s.describe()
+    with pytest.raises(PolicyError, match="uniform"):
+        s.apply("", "", "uniform:9,1", "bernoulli:0.1", "", -1)
+    assert s.describe() == before
+    with pytest.raises(PolicyError, match="direction"):
+        s.apply("sideways", "", "const:1", "", "", -1)
+    changes = s.apply("backward", "camera", "const:300", "", "", 5e5)
+    assert len(changes) == 1 and changes[0].startswith("backward/camera delay=const:5")
+    assert s.policies["backward/camera"].delay.ms == 300 and s.policies["backward/camera"].bandwidth == 5e5
+    assert s.policies["forward/camera"].delay.ms == 5
+    assert s.apply("backward", "camera", "const:300", "", "", -1) == []  # no change, nothing logged
+
+
+def test_wave_delays_are_the_simulators_draws_for_the_same_seed():
+    """The k-th forward (backward) wave gets the k-th draw of the simulator's forward
+    (backward) delay line for the same seed (`wavedrive.vehicle.sim.simulate`)."""
+    seed = 11
+    s = sched(delay="gev", seed=seed)
+    fwd = [s.admit("in/c/op/fwd", b"", 0).drawn_ns for _ in range(50)]
+    back = [s.admit("in/c/veh/back", b"", 0).drawn_ns for _ in range(50)]
+    ss = np.random.SeedSequence(seed)
+    r_fwd, r_back, _ = (np.random.default_rng(x) for x in ss.spawn(3))
+    gev = parse_delay("gev")
+    assert fwd == [int(round(d * 1e9)) for d in gev.sample_many(r_fwd, 50)]
+    assert back == [int(round(d * 1e9)) for d in gev.sample_many(r_back, 50)]
+
+
+def test_step_delay_switches_per_generator():
+    m = StepDelay([(0, parse_delay("const:60")), (3, parse_delay("const:300"))])
+    r1, r2 = np.random.default_rng(0), np.random.default_rng(1)
+    assert list(m.sample_many(r1, 5)) == [0.06, 0.06, 0.06, 0.3, 0.3]
+    assert list(m.sample_many(r2, 2)) == [0.06, 0.06]  # a second line has its own count
+    assert parse_step("8:const:300") == (8.0, "const:300")
+    with pytest.raises(ValueError, match="T:SPEC"):
+        parse_step("soon:const:300")
