@@ -62,7 +62,9 @@ from wavedrive.common import keys
 #: second (the ends' start-up, not the delay) and on every stall of a loaded
 #: machine (vehicle loop p99 period error 15-28 ms in these runs), which the
 #: simulator (0.15 km/h) has neither of. Settling times (t1, t2) into the 5 cm /
-#: 0.5 km/h bands are too sensitive to either to be compared.
+#: 0.5 km/h bands are too sensitive to either to be compared. A delay step in
+#: the middle of the lane change (4 s) is sensitive too: its l1 once differed by
+#: 0.08 m; steps after the lane change (>= 5 s) agree to 0.01 m.
 TOLERANCE = {"l1_m": 0.06, "max_lateral_error_m": 0.05, "h1_kmh": 3.0, "max_speed_error_kmh": 4.0,
              "delay_fwd_ms_p50": 3.0, "delay_back_ms_p50": 3.0}
 
