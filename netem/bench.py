@@ -21,6 +21,11 @@ Reported (ms):
   distribution; ``--order fifo`` measures that.
 
 Targets (issue 5): error_ms_p99 < 1 ms; ks_pvalue > 0.01 for n = 5000.
+
+``probe_*``: a 1 ms sleep loop at the same real-time priority in its own
+process, for the same time: ``probe_stalled_fraction`` is the share of time
+it was held off the CPU beyond 2 ms. When that is a few percent the machine
+(a shared VM) is the limit, and ``late_1ms_fraction`` follows it.
 """
 
 from __future__ import annotations
@@ -71,6 +76,31 @@ def _frames(k: int = 30) -> list[bytes]:
     return out
 
 
+#: A 1 ms sleep loop at netem's priority, run beside the bench: how much of the
+#: time this machine itself held a ready real-time thread off the CPU (gaps over
+#: 2 ms), which bounds what any scheduler in user space can do here.
+PROBE = r"""
+import json, os, signal, sys, time
+try:
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(sys.argv[1])))
+except (OSError, ValueError):
+    pass
+stop = []
+signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
+g = []
+last = time.monotonic_ns()
+while not stop:
+    time.sleep(0.001)
+    now = time.monotonic_ns()
+    g.append((now - last) / 1e6)
+    last = now
+g.sort()
+tot = sum(g) or 1.0
+print(json.dumps({"probe_gap_ms_p50": round(g[len(g) // 2], 3), "probe_gap_ms_p99": round(g[int(len(g) * 0.99)], 3),
+                  "probe_gap_ms_max": round(g[-1], 2), "probe_stalled_fraction": round(sum(max(0.0, x - 2.0) for x in g) / tot, 4)}))
+"""
+
+
 def _pct(x, qs=(50, 99)) -> dict:
     x = np.asarray(x, dtype=float)
     if x.size == 0:
@@ -99,6 +129,7 @@ def run(args: argparse.Namespace) -> int:
                               "--delay", args.delay, "--order", args.order, "--seed", str(args.seed), "--vehicle-id", vid,
                               "--realtime", str(args.realtime), "--connect", ep],
                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    probe = subprocess.Popen([sys.executable, "-c", PROBE, str(args.realtime or 0)], stdout=subprocess.PIPE, text=True)
     lock = threading.Lock()
     recv: dict[str, list[tuple[int, int]]] = {}  # out key -> [(t_send_ns, t_recv_ns)] in arrival order, by seq
     records: list = []
@@ -174,6 +205,12 @@ def run(args: argparse.Namespace) -> int:
             netem.kill()
             err = ""
     load1 = os.getloadavg()
+    probe.send_signal(signal.SIGTERM)
+    try:
+        probe_out = json.loads(probe.communicate(timeout=10)[0] or "{}")
+    except (subprocess.TimeoutExpired, ValueError):
+        probe.kill()
+        probe_out = {}
     with lock:
         recs = list(records)
         got = {k2: dict(v) for k2, v in recv.items()}
@@ -217,6 +254,7 @@ def run(args: argparse.Namespace) -> int:
     res["loadavg_before"] = [round(x, 2) for x in load0]
     res["loadavg_after"] = [round(x, 2) for x in load1]
     res["cpus"] = os.cpu_count()
+    res.update(probe_out)
     res["targets"] = {"error_ms_p99_max": 1.0, "ks_pvalue_min": 0.01, "n": 5000}
     res["meets_targets"] = bool(res["error_ms_p99"] is not None and res["error_ms_p99"] < 1.0
                                 and res.get("ks_pvalue", 1.0) > 0.01)
