@@ -19,7 +19,7 @@ HUD and the driver.
 from __future__ import annotations
 
 from wavedrive.common.params import VehicleParams
-from wavedrive.common.wave import WaveChannel
+from wavedrive.common.passivity import ZERO_REPORT, MonitoredChannel, PassivityConfig, make_channel, receive, report
 
 
 def default_impedances(params: VehicleParams) -> tuple[float, float]:
@@ -43,16 +43,28 @@ class OperatorCore:
 
     __slots__ = ("ch1", "ch2")
 
-    def __init__(self, params: VehicleParams, k: tuple[float, float] | None = None, dt: float = 0.02) -> None:
+    def __init__(self, params: VehicleParams, k: tuple[float, float] | None = None, dt: float = 0.02,
+                 passivity: PassivityConfig | None = None) -> None:
+        """``passivity``: None for the plain channels, else the strategy that keeps them passive
+        (:mod:`wavedrive.common.passivity`; the channels then keep the energy counters)."""
         k1, k2 = k or default_impedances(params)
-        self.ch1 = WaveChannel(k1, dt)
-        self.ch2 = WaveChannel(k2, dt)
+        self.ch1 = make_channel(k1, dt, passivity)
+        self.ch2 = make_channel(k2, dt, passivity)
 
     def step(self, x_l: tuple[float, float], w_l: tuple[float, float]) -> tuple[tuple[float, float], tuple[float, float]]:
         """(x_l, w_l) -> (u_l, y_l) for the pair of channels."""
         u1, y1 = self.ch1.leader(x_l[0], w_l[0])
         u2, y2 = self.ch2.leader(x_l[1], w_l[1])
         return (u1, u2), (y1, y2)
+
+    def energy_report(self):
+        """This side's energy counters for the next forward message (:func:`wavedrive.common.passivity.report`)."""
+        return report(self.ch1, self.ch2) if isinstance(self.ch1, MonitoredChannel) else ZERO_REPORT
+
+    def take_energy(self, rep) -> None:
+        """The vehicle's counters from a backward message (ignored for plain channels; invalid values are dropped)."""
+        if isinstance(self.ch1, MonitoredChannel):
+            receive(self.ch1, self.ch2, rep)
 
     def steady_waves(self, y: tuple[float, float]) -> tuple[float, float]:
         """The backward waves w a follower at rest output sends for outputs y and zero command."""
