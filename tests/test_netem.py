@@ -76,6 +76,20 @@ bandwidth_bytes_s = 1e6
 """
 
 
+README = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "README.md")
+
+
+def readme_commands() -> list[list[str]]:
+    """The `wavedrive ...` lines of the README's netem section, in order (argv after `wavedrive`)."""
+    import re
+    import shlex
+
+    text = open(README).read()
+    part = text.split("## Delay injection (netem)", 1)[1].split("\n## ", 1)[0]
+    block = re.findall(r"```sh\n(.*?)```", part, re.S)[0]
+    return [shlex.split(line.split("#", 1)[0])[1:] for line in block.splitlines() if line.startswith("wavedrive ")]
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -422,8 +436,9 @@ def test_standalone_service_notifies_systemd(tmp_path):
 def test_demo_runs_through_netem_with_the_default_gev():
     env = dict(os.environ, SDL_VIDEODRIVER="dummy", SDL_AUDIODRIVER="dummy")
     env.pop("NOTIFY_SOCKET", None)
-    p = subprocess.run([*WAVEDRIVE, "demo", "--headless", "--duration", "4", "--json", "--quiet", "--no-camera"],
-                       env=env, capture_output=True, text=True, timeout=60)
+    cmd = readme_commands()[0]
+    assert cmd[0] == "demo"
+    p = subprocess.run([*WAVEDRIVE, *cmd, "--quiet"], env=env, capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr[-3000:]
     d = json.loads(p.stdout.strip().splitlines()[-1])
     assert d["netem"] and d["exit_codes"] == {"vehicle": 0, "netem": 0, "operator": 0}
@@ -441,9 +456,9 @@ def test_live_experiment_with_a_delay_step_agrees_with_the_simulator():
 
     env = dict(os.environ, SDL_VIDEODRIVER="dummy")
     env.pop("NOTIFY_SOCKET", None)
-    p = subprocess.run([*WAVEDRIVE, "experiment", "live", "lateral", "--speed", "60", "--delay", "const:60",
-                        "--delay-step", "5:const:300", "--duration", "8", "--json"],
-                       env=env, capture_output=True, text=True, timeout=120)
+    cmd = readme_commands()[4]  # the README's line: lateral 60 km/h, const:60 then 300 ms at 5 s, 8 s
+    assert cmd[:2] == ["experiment", "live"] and "--delay-step" in cmd
+    p = subprocess.run([*WAVEDRIVE, *cmd], env=env, capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr[-3000:]
     d = json.loads(p.stdout)
     lv, sim = d["live"], d["sim"]
@@ -473,3 +488,48 @@ def test_bench_netem_reports_its_figures():
         assert d[k] is not None, k
     assert d["n"] == 300 and d["frames_forwarded"] > 50 and d["frame_bytes_mean"] > 5000
     assert 0 <= d["error_ms_p50"] < 0.5 and d["e2e_error_ms_p50"] < 2.0, d
+
+
+def test_readme_netem_run_set_and_fit_commands(tmp_path):
+    run_cmd, set_cmd, fit_cmd = readme_commands()[1:4]
+    port = free_port()
+    sub = lambda c: [a.replace("127.0.0.1:7448", f"127.0.0.1:{port}") for a in c]  # noqa: E731
+    env = dict(os.environ)
+    env.pop("NOTIFY_SOCKET", None)
+    netem = subprocess.Popen([*WAVEDRIVE, *sub(run_cmd)], cwd=tmp_path, env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        with bus_mod.ZenohBus(config.NetworkConfig(connect=[f"tcp/127.0.0.1:{port}"])) as b:
+            assert query_control(b.session, "car1", wire.NetemControl(), timeout=1.0, attempts=40) is not None
+            for i in range(60):
+                b.publish("wavedrive-netem/in/car1/op/fwd", wire.encode(wire.ForwardWave(seq=i, t_send_ns=1, u=(0.0, 0.0))),
+                          keys.OP_EVENT)
+                time.sleep(0.005)
+            p = subprocess.run([*WAVEDRIVE, *sub(set_cmd)], env=env, capture_output=True, text=True, timeout=30)
+            assert p.returncode == 0, p.stderr
+            assert "forward/waves delay=const:300" in p.stdout and "backward/waves delay=gev" in p.stdout
+            time.sleep(0.3)
+    finally:
+        netem.send_signal(signal.SIGTERM)
+        _, err = netem.communicate(timeout=15)
+    assert netem.returncode == 0, err[-2000:]
+    assert "loss=ge:p=0.02,r=0.25" in err  # the policies are logged at start
+    p = subprocess.run([*WAVEDRIVE, *fit_cmd], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert isinstance(parse_delay(p.stdout.strip()), GevDelay)
+
+
+@pytest.mark.slow
+def test_readme_bench_netem_command():
+    p = subprocess.run([*WAVEDRIVE, *readme_commands()[6]], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    d = json.loads(p.stdout)
+    assert d["n"] == 5000 and d["error_ms_p50"] < 0.5 and d["ks_pvalue"] is not None
+
+
+@pytest.mark.slow
+def test_readme_delay_sweep_command(tmp_path):
+    p = subprocess.run([*WAVEDRIVE, *readme_commands()[5]], cwd=tmp_path, capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr[-2000:]
+    table = (tmp_path / "sweep.md").read_text()
+    rows = [l for l in table.splitlines() if l.startswith("| ") and l[2].isdigit()]
+    assert [r.split(" | ")[0] for r in rows] == ["| 60", "| 300", "| 400", "| 500"]
