@@ -260,14 +260,15 @@ def test_gev_delays_pass_a_ks_test_against_the_configured_gev(rig):
     assert ks.pvalue > 0.01, (ks.statistic, ks.pvalue, late.mean())
     # ... and the test can fail: the same delays are far from a GEV 5 ms later.
     assert stats.kstest(realized, GevDelay(0.1, 62.0, 8.0).scipy().cdf).pvalue < 1e-6
-    # End to end (the raw sessions' own clocks) the lower and middle quantiles sit on
-    # the GEV's: two loopback hops (0.4 ms idle) plus this test process's receive
-    # stalls, which at load 13 on the 2 vCPUs moved them by up to 1.7 ms; bound 3 ms.
-    # (A KS test of the end-to-end delays passed at load ~3 and failed at load 12,
-    # so it is not asserted here; `wavedrive bench netem` reports it.)
-    d = np.array([(t - ts) / 1e6 for _, ts, t, _ in got])
-    for q in (10, 25, 50):
-        assert -0.1 <= np.percentile(d, q) - gev.ppf(q / 100) < 3.0, (q, np.percentile(d, q), gev.ppf(q / 100))
+    # End to end (the raw sessions' own clocks), each sample arrives here its
+    # realized delay plus the two loopback hops after it was sent: the median of
+    # that excess is asserted under 1 ms (idle 0.4 ms). (Quantiles of the raw
+    # end-to-end delays also carry this process's stalls: at load 13 they moved
+    # the median by up to 3.8 ms, so they are not compared with the GEV here;
+    # `wavedrive bench netem` reports their KS test.)
+    realized_by_seq = {r.key_seq: r.realized_ms for r in recs}
+    excess = [(t - ts) / 1e6 - realized_by_seq[i] for i, ts, t, _ in got if i in realized_by_seq]
+    assert len(excess) >= 480 and 0 <= np.median(excess) < 1.0, np.median(excess)
     # The order is independent: with 4 ms spacing and a 8 ms scale, samples overtake.
     idx = [i for i, *_ in got]
     assert sum(1 for a, b in zip(idx, idx[1:]) if b < a) > 20
