@@ -18,7 +18,9 @@ Reported (ms):
   delays against the configured GEV (``ks_e2e_*``: of the end-to-end delays).
   Order ``independent`` by default: with FIFO a sample drawn more than one
   period shorter than its predecessor is held, which (correctly) changes the
-  distribution; ``--order fifo`` measures that.
+  distribution; ``--order fifo`` measures that. ``ks_ontime_*``: the same
+  over the wave samples handed over within 1 ms of their due time (lateness
+  is the machine's, independent of the draw, so they are an unbiased subset).
 
 Targets (issue 5): error_ms_p99 < 1 ms; ks_pvalue > 0.01 for n = 5000.
 
@@ -247,6 +249,13 @@ def run(args: argparse.Namespace) -> int:
     if hasattr(model, "scipy") and realized.size:
         ks = sst.kstest(realized, model.scipy().cdf)
         res.update({"ks_stat": round(float(ks.statistic), 5), "ks_pvalue": float(ks.pvalue)})
+        # The samples handed over within 1 ms of their due time: lateness comes from
+        # the machine, not from the draw, so they are an unbiased subset of the draws.
+        ontime = np.array([r.realized_ms for r in waves if r.realized_ms - r.scheduled_ms <= 1.0])
+        if ontime.size:
+            ks1 = sst.kstest(ontime, model.scipy().cdf)
+            res.update({"ks_ontime_n": int(ontime.size), "ks_ontime_stat": round(float(ks1.statistic), 5),
+                        "ks_ontime_pvalue": float(ks1.pvalue)})
         if e2e_waves:
             ks2 = sst.kstest(np.array(e2e_waves[: args.n]), model.scipy().cdf)
             res.update({"ks_e2e_stat": round(float(ks2.statistic), 5), "ks_e2e_pvalue": float(ks2.pvalue)})
@@ -258,9 +267,12 @@ def run(args: argparse.Namespace) -> int:
     res["targets"] = {"error_ms_p99_max": 1.0, "ks_pvalue_min": 0.01, "n": 5000}
     res["meets_targets"] = bool(res["error_ms_p99"] is not None and res["error_ms_p99"] < 1.0
                                 and res.get("ks_pvalue", 1.0) > 0.01)
-    if load1[0] > (os.cpu_count() or 1):
-        res["note"] = (f"load average {load1[0]:.1f} on {os.cpu_count()} CPUs while measuring: the machine was shared, "
-                       "so the tail figures include other work's preemption of this VM")
+    stalled = probe_out.get("probe_stalled_fraction") or 0.0
+    if stalled > 0.01 or load1[0] > (os.cpu_count() or 1):
+        res["note"] = (f"the machine was shared while measuring (load average {load1[0]:.1f} on {os.cpu_count()} CPUs; "
+                       f"a real-time 1 ms probe was held off the CPU {100 * stalled:.1f} % of the time, "
+                       f"{probe_out.get('probe_gap_ms_max')} ms at worst): the tail figures are the machine's; "
+                       "see ks_ontime_* for the model")
     if args.json:
         print(json.dumps(res))
     else:
