@@ -58,10 +58,10 @@ from wavedrive.common import keys
 #: without it), max lateral error <= 0.03 m, delay medians <= 2.1 ms (gev; the
 #: live draws include the samples before arming), h1 2.05 km/h, max speed
 #: error 2.2-3.5 km/h (2.0-5.7 without realtime). The lateral path agrees
-#: closely; the speed figures do not: the live car dips ~2 km/h in its first
-#: second (the ends' start-up, not the delay) and on every stall of a loaded
-#: machine (vehicle loop p99 period error 15-28 ms in these runs), which the
-#: simulator (0.15 km/h) has neither of. Settling times (t1, t2) into the 5 cm /
+#: closely; the speed figures do not: the live car dips 2-5 km/h whenever the
+#: machine stalls the processes (vehicle loop p99 period error 15-28 ms and 1-13
+#: overruns in these runs; a 6 s run with one overrun had 0.17 km/h, the
+#: simulator's 0.15), which the simulator has no counterpart of. Settling times (t1, t2) into the 5 cm /
 #: 0.5 km/h bands are too sensitive to either to be compared. A delay step in
 #: the middle of the lane change (4 s) is sensitive too: its l1 once differed by
 #: 0.08 m; steps after the lane change (>= 5 s) agree to 0.01 m.
