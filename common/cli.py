@@ -21,11 +21,13 @@ COMMANDS: dict[str, tuple[object, str]] = {
     "demo": ("wavedrive.common.demo", "simulated vehicle and operator on this machine, over Zenoh"),
     "echo": ("wavedrive.common.echo", "print decoded messages on a key expression (one line each)"),
     "router": ("wavedrive.common.router", "a Zenoh router, for both ends to meet over 4G"),
+    "netem": ("wavedrive.netem.cli", "delay-injecting bridge between two key spaces (GEV delay, loss, traces); 'fit FILE.csv', 'set'"),
     "vesc-emulator": ("wavedrive.vehicle.vesc.emulator", "emulate a VESC (firmware side, scale-car model) on a pseudo-terminal"),
     "bench": (
         {
             "sim": ("wavedrive.vehicle.bench", "simulator speed and RBFN controller step time"),
             "transport": ("wavedrive.common.bench_transport", "control latency, camera latency, loop jitter, RSS over Zenoh"),
+            "netem": ("wavedrive.netem.bench", "netem fidelity: scheduled vs realized delay, KS test against the GEV, with waves and camera flowing"),
             "vesc": ("wavedrive.vehicle.vesc.bench", "VESC frame decoder throughput and pty round-trip latency"),
             "controllers": ("wavedrive.vehicle.bench_controllers", "step time of every controller on the same inputs"),
         },
@@ -33,6 +35,7 @@ COMMANDS: dict[str, tuple[object, str]] = {
     ),
     "experiment": (
         {
+            "live": ("wavedrive.netem.experiment", "a scenario driven by vehicle, netem and operator processes over Zenoh, vs the simulator"),
             "passivity": ("wavedrive.vehicle.experiment_passivity", "wave-channel passivity under jitter and loss: none vs each strategy"),
             "tune": ("wavedrive.vehicle.tune_cli", "tune a baseline's gains (PID: Ziegler-Nichols + IAE grid search)"),
             "tables": ("wavedrive.vehicle.tables_cli", "regenerate every table of the paper (ours beside theirs)"),

@@ -93,7 +93,7 @@ def test_vehicle_node_drives_stops_faults_and_comes_back_disarmed(tmp_path):
 def test_demo_drives_the_emulated_vesc_end_to_end():
     r = subprocess.run(
         [sys.executable, "-m", "wavedrive.common", "demo", "--backend", "vesc-emulator", "--headless",
-         "--duration", "3", "--json", "--no-camera", "--quiet"],
+         "--duration", "3", "--json", "--no-camera", "--quiet", "--delay", "none"],
         capture_output=True, text=True, timeout=60,
     )
     assert r.returncode == 0, r.stderr[-2000:]
