@@ -16,7 +16,9 @@ are errors that name the file and the key)::
     [netem.forward.waves]    # per stream: waves, camera, telemetry, events
     [netem.backward]         # vehicle -> operator (keys with origin `veh`)
 
-Sections for other parts (netem, dashboard, safety, vesc) are added here, one
+    [dashboard]    # telemetry to rerun: viewer, web viewer, .rrd, raw log
+
+Sections for other parts (netem, safety, vesc) are added here, one
 Struct each, with defaults so an old file stays valid.
 
 Every process takes the same flags: ``--config FILE --vehicle-id ID --listen EP
@@ -266,6 +268,44 @@ class NetemConfig(_Section):
     realtime_priority: Annotated[int, Meta(ge=0, le=99)] = 0
     forward: NetemDirectionConfig = NetemDirectionConfig()
     backward: NetemDirectionConfig = NetemDirectionConfig()
+KeyExpr = Annotated[str, Meta(pattern=r"^[A-Za-z0-9_.\-*$]+(/[A-Za-z0-9_.\-*$]+)*$", max_length=256)]
+
+
+class DashboardConfig(_Section):
+    """The dashboard process (`wavedrive dashboard`, issue 7): telemetry to rerun.
+
+    Sinks (any combination): ``connect`` a running viewer's gRPC URL (e.g.
+    ``rerun+http://127.0.0.1:9876/proxy``); ``spawn`` a local native viewer;
+    ``web`` serve a web viewer from this machine on ``web_bind`` (loopback by
+    default), HTTP port ``web_port``, gRPC port ``grpc_port``; ``save`` an
+    .rrd file; ``raw_log`` the raw message log (`wavedrive.common.rawlog`);
+    in both, ``{time}`` becomes the start time (a restarted service starts a
+    new file) and missing directories are created.
+    ``extra_keys``: key expressions subscribed besides the vehicle's own tree
+    (netem statistics; any MessagePack map is logged field by field).
+    ``flush_hz``: how often buffered rows are sent (`rr.send_columns`; each
+    batch is one chunk per series, ~1.5 kB of .rrd overhead each, so this
+    trades viewer latency against file size).
+    ``camera_fps``: most camera frames per second passed on to rerun (the raw
+    log keeps every frame). ``histogram_max_ms``/``histogram_bins``: the delay histogram.
+    ``nice``: scheduling niceness added at start, so that on a shared host the
+    dashboard yields the CPU to the vehicle's and operator's control loops.
+    """
+
+    connect: str = ""
+    spawn: bool = False
+    web: bool = False
+    web_bind: str = "127.0.0.1"
+    web_port: Annotated[int, Meta(ge=0, le=65535)] = 9090
+    grpc_port: Annotated[int, Meta(ge=0, le=65535)] = 9876
+    save: str = ""
+    raw_log: str = ""
+    extra_keys: list[KeyExpr] = msgspec.field(default_factory=lambda: ["wavedrive-netem/stats/**"])
+    flush_hz: Annotated[float, Meta(gt=0, le=100)] = 5.0
+    camera_fps: Annotated[float, Meta(gt=0, le=240)] = 15.0
+    histogram_max_ms: Annotated[float, Meta(gt=0, le=1e5)] = 400.0
+    histogram_bins: Annotated[int, Meta(ge=2, le=1000)] = 80
+    nice: Annotated[int, Meta(ge=0, le=19)] = 10
 
 
 VehicleId = Annotated[str, Meta(pattern=r"^[A-Za-z0-9_.\-]+$", max_length=64)]
@@ -281,6 +321,7 @@ class Config(_Section):
     camera: CameraConfig = CameraConfig()
     operator: OperatorConfig = OperatorConfig()
     netem: NetemConfig = NetemConfig()
+    dashboard: DashboardConfig = DashboardConfig()
     #: the VESC backend: serial port, drivetrain, steering map (vehicle/vesc/mapping.py)
     vesc: VescConfig = VescConfig()
     #: how both ends keep the wave channels passive under jitter and loss (common/passivity.py);

@@ -31,6 +31,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S", help="simulated seconds (default: the scenario's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print one JSON object with the metrics")
+    p.add_argument("--rrd", metavar="FILE", help="also write the run to this rerun .rrd file (the dashboard's entity paths)")
+    p.add_argument("--recording-id", metavar="ID", help="with --rrd: write the run under sim/ into the recording with this id (a live dashboard's --recording-id), to overlay it")
+
+
+def _f(v) -> str:
+    """A metric for the text report ("n/a" when the run ended before it applies)."""
+    return "n/a" if v is None else f"{v:.2f}"
 
 
 def _clean(v):
@@ -74,6 +81,14 @@ def run(args: argparse.Namespace) -> int:
     m["scenario"] = args.scenario
     m["delay"] = fwd.spec()
     m["delay_back"] = back.spec()
+    if args.rrd:
+        from wavedrive.common import rrlog
+
+        try:
+            rrlog.record_sim(res, args.rrd, info=m, recording_id=args.recording_id)
+        except OSError as e:
+            print(f"wavedrive sim: --rrd {args.rrd}: {e}", file=sys.stderr)
+            return 2
     if args.json:
         print(json.dumps(m))
         return 0
@@ -92,8 +107,8 @@ def run(args: argparse.Namespace) -> int:
 
     print(f"{args.scenario} at {args.speed:g} km/h, controller {m['controller']}, preset {m['preset']}, "
           f"delay {m['delay']} / {m['delay_back']}, seed {args.seed}")
-    print(f"  before the disturbance: settling t1 = {s(m['t1_s'])}, max deviation {h}1 = {m[key1]:.2f} {unit}")
-    print(f"  after  the disturbance: settling t2 = {s(m['t2_s'])}, max deviation {h}2 = {m[key2]:.2f} {unit}")
+    print(f"  before the disturbance: settling t1 = {s(m['t1_s'])}, max deviation {h}1 = {_f(m[key1])} {unit}")
+    print(f"  after  the disturbance: settling t2 = {s(m['t2_s'])}, max deviation {h}2 = {_f(m[key2])} {unit}")
     print(f"  controller step t_E: median {m['tE_ms'] * 1000:.1f} us, p99 {m['tE_p99_ms'] * 1000:.1f} us; overruns {m['overruns']}")
     print(f"  realized delay p50: forward {m['delay_fwd_ms_p50']:.1f} ms, backward {m['delay_back_ms_p50']:.1f} ms; "
           f"wave energy balance from t = 0 min {m['wave_energy_min_J']:.1f} J")
