@@ -76,12 +76,13 @@ def test_headless_demo_writes_an_rrd_with_the_dashboard_paths(demo):
     assert 0.8 * DRIVE_S * 50 < len(v) < 1.6 * DRIVE_S * 50
     assert content[rrlog.CAMERA]["rows"] > DRIVE_S * 5
     assert content[rrlog.PATH]["rows"] > DRIVE_S * 2  # the path arrives in segments, batch by batch
-    # Plausible values: speed near the 60 km/h target, loopback delays of a millisecond or so.
+    # Plausible values: speed near the 60 km/h target, delays near the demo's default
+    # netem model both ways (the 4G GEV, median 60 ms).
     assert abs(np.median(v) - SPEED_MS) < 1.0, np.median(v)
     assert abs(np.median(content[rrlog.V_D]["scalars"]) - SPEED_MS) < 1.5
     for path in (rrlog.DELAY_FWD, rrlog.DELAY_BACK):
         d = content[path]["scalars"]
-        assert len(d) > 20 and 0 < np.median(d) < 5, (path, np.median(d))
+        assert len(d) > 20 and 45 < np.median(d) < 85, (path, np.median(d))
     assert np.max(np.abs(content[rrlog.E_LAT]["scalars"])) < 1.0
     assert np.abs(content[rrlog.F_C]["scalars"]).max() > 0
     texts = [t[0] if isinstance(t, list) else t for t in content[rrlog.EVENTS]["texts"]]
