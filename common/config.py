@@ -282,7 +282,8 @@ class DashboardConfig(_Section):
     in both, ``{time}`` becomes the start time (a restarted service starts a
     new file) and missing directories are created.
     ``extra_keys``: key expressions subscribed besides the vehicle's own tree
-    (netem statistics; any MessagePack map is logged field by field).
+    and netem's statistics (``wavedrive/<id>/netem/**``); a MessagePack map
+    that is no wavedrive message is logged field by field.
     ``flush_hz``: how often buffered rows are sent (`rr.send_columns`; each
     batch is one chunk per series, ~1.5 kB of .rrd overhead each, so this
     trades viewer latency against file size).
@@ -300,7 +301,7 @@ class DashboardConfig(_Section):
     grpc_port: Annotated[int, Meta(ge=0, le=65535)] = 9876
     save: str = ""
     raw_log: str = ""
-    extra_keys: list[KeyExpr] = msgspec.field(default_factory=lambda: ["wavedrive-netem/stats/**"])
+    extra_keys: list[KeyExpr] = []
     flush_hz: Annotated[float, Meta(gt=0, le=100)] = 5.0
     camera_fps: Annotated[float, Meta(gt=0, le=240)] = 15.0
     histogram_max_ms: Annotated[float, Meta(gt=0, le=1e5)] = 400.0

@@ -33,7 +33,10 @@ Entity paths (`PATHS` lists the scalar ones)::
     plots/timing/link_age     Scalars [ms]: age of the newest forward wave at the vehicle (live only)
     delay_histogram/forward, backward   BarChart: counts per delay bin
     events/mode               TextLog: mode changes and status events
-    netem/<key>/<field>       Scalars: every numeric field of netem statistics
+    netem/delay/<direction>/<stream>  Scalars [ms]: netem's realized delay of each
+                              sample it forwarded (`wire.NetemStats` records)
+    netem/count/<counter>     Scalars: netem's received/forwarded/lost/overflow/queued totals
+    netem/<key>/<field>       Scalars: every numeric field of any other statistics map
     info/run                  TextDocument, static: scenario, settings and vehicle parameters
 
 Timelines: ``vehicle_time`` (the vehicle's clock, seconds since its process
@@ -370,6 +373,24 @@ class TelemetryLogger:
             level = "WARN"
         self.rec.log(EVENTS, rr.TextLog(f"{ev.origin}: {ev.mode.value} ({ev.reason})", level=level))
         self.last_mode = ev.mode.value
+
+    def _on_NetemStats(self, key: str, m, t_recv_ns: int) -> None:
+        """netem's own account: each forwarded sample's realized delay, placed on
+        our clock by netem's clock differences only (left netem = t_in + realized,
+        so many ns before this message was sent)."""
+        from wavedrive.common import keys as keys_mod
+
+        times = self._times(t_recv_ns)
+        for name in ("received", "forwarded", "lost", "overflow", "queued"):
+            self._row(f"{NETEM}/count/{name}", times, getattr(m, name))
+        for r in m.records:
+            st = keys_mod.stream_of(r.key)
+            if st is None:
+                continue
+            direction = "forward" if st.origin == "op" else "backward"
+            left_ns = r.t_in_ns + int(r.realized_ms * 1e6)
+            t = t_recv_ns - max(0, m.t_send_ns - left_ns)
+            self._row(f"{NETEM}/delay/{direction}/{st.name}", self._times(t), r.realized_ms)
 
     def _on_CameraFrame(self, key: str, f, t_recv_ns: int) -> None:
         if self._last_frame_ns is not None and t_recv_ns - self._last_frame_ns < self.camera_period_ns:

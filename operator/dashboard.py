@@ -196,7 +196,11 @@ class Dashboard:
         self.rejected = 0
         self.other = 0
         self.by_stream: dict[str, int] = {}
-        self.key_exprs = [f"{cfg.network.subscribe_prefix}/{cfg.vehicle_id}/**", *cfg.dashboard.extra_keys]
+        self.key_exprs = [f"{cfg.network.subscribe_prefix}/{cfg.vehicle_id}/**"]
+        if cfg.network.subscribe_prefix != keys_mod.DEFAULT_PREFIX:
+            # netem publishes its statistics in the undelayed key space.
+            self.key_exprs.append(f"{keys_mod.DEFAULT_PREFIX}/{cfg.vehicle_id}/netem/**")
+        self.key_exprs += cfg.dashboard.extra_keys
         self._subs = [bus.subscribe(k, self._on_sample) for k in dict.fromkeys(self.key_exprs)]
 
     def _on_sample(self, key: str, payload: bytes, t_recv_ns: int) -> None:

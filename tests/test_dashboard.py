@@ -270,7 +270,7 @@ def test_viewers_we_start_have_analytics_off(tmp_path):
     assert any("Analytics disabled on CI" in l for l in seen), "".join(seen)[-2000:]
 
 
-def test_netem_statistics_are_logged_generically_and_junk_is_survived(tmp_path, child_env):
+def test_other_statistics_maps_are_logged_generically_and_junk_is_survived(tmp_path, child_env):
     import msgspec
 
     from wavedrive.common import bus as bus_mod
@@ -280,12 +280,14 @@ def test_netem_statistics_are_logged_generically_and_junk_is_survived(tmp_path, 
 
     ep = f"tcp/127.0.0.1:{free_port()}"
     rrd = tmp_path / "netem.rrd"
-    with DashboardProcess(listen=ep, vehicle_id="n1", save=str(rrd), env=child_env) as dash:
+    cfg = tmp_path / "dash.toml"
+    cfg.write_text('[dashboard]\nextra_keys = ["lab/stats/**"]\n')
+    with DashboardProcess(listen=ep, vehicle_id="n1", save=str(rrd), env=child_env, config_path=str(cfg)) as dash:
         with bus_mod.ZenohBus(config.NetworkConfig(connect=[ep])) as b:
             time.sleep(1.0)
             for i in range(20):
                 stats = {"type": "netem_stats", "fwd": {"delay_ms": 100.0 + i, "dropped": i}, "back": {"delay_ms": 50.0}, "label": "gev"}
-                b.publish("wavedrive-netem/stats/n1", msgspec.msgpack.encode(stats), keys.VEH_EVENT)
+                b.publish("lab/stats/n1", msgspec.msgpack.encode(stats), keys.VEH_EVENT)
                 b.publish("wavedrive/n1/veh/state", b"\xc1\xc1 not msgpack", keys.VEH_EVENT)
                 b.publish("wavedrive/n1/veh/event", wire.encode(wire.ModeEvent(seq=i, t_send_ns=1, origin="vehicle",
                                                                                 mode=wire.Mode.FAULT, reason=f"test {i}")), keys.VEH_EVENT)
@@ -299,6 +301,7 @@ def test_netem_statistics_are_logged_generically_and_junk_is_survived(tmp_path, 
     assert list(fwd) == [100.0 + i for i in range(20)]
     assert list(content["netem/stats/n1/fwd/dropped"]["scalars"]) == list(range(20))
     assert "netem/stats/n1/label" not in content  # text is not a series
+    assert "lab/stats/**" in summary["key_exprs"]
     assert len(content[rrlog.EVENTS]["texts"]) == 20
 
 
@@ -345,6 +348,11 @@ def test_demo_through_netem_records_the_configured_delays(tmp_path, child_env):
                        timeout=120)
     assert p.returncode == 0, p.stderr[-3000:]
     content = rrlog.read_rrd(str(rrd))
-    for path in (rrlog.DELAY_FWD, rrlog.DELAY_BACK):
+    for path in (rrlog.DELAY_FWD, rrlog.DELAY_BACK):  # the endpoints' clock-sync estimates
         d = content[path]["scalars"]
         assert len(d) > 20 and 35 < np.median(d) < 60, (path, np.median(d))
+    for path in ("netem/delay/forward/fwd", "netem/delay/backward/back", "netem/delay/backward/state"):  # netem's own
+        d = content[path]["scalars"]
+        assert len(d) > 100 and 39 < np.median(d) < 45, (path, np.median(d))
+    assert content["netem/count/forwarded"]["scalars"][-1] > 500
+    assert abs(np.median(content[rrlog.V]["scalars"]) - SPEED_MS) < 1.5
