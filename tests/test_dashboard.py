@@ -27,6 +27,7 @@ def free_port() -> int:
 
 DRIVE_S = 5.0
 SPEED_MS = 60 / 3.6
+DELAY_MS = 40  # netem's constant delay each way in the demo
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +38,7 @@ def demo(tmp_path_factory):
     env.pop("NOTIFY_SOCKET", None)
     rrd, raw = tmp / "session.rrd", tmp / "session.wdraw"
     p = subprocess.run([*WAVEDRIVE, "demo", "--headless", "--duration", str(DRIVE_S), "--rrd", str(rrd),
-                        "--raw", str(raw), "--json", "--quiet", "--vehicle-id", "dash"],
+                        "--raw", str(raw), "--json", "--quiet", "--vehicle-id", "dash", "--delay", f"const:{DELAY_MS}"],
                        env=env, cwd=tmp, capture_output=True, text=True, timeout=90)
     assert p.returncode == 0, p.stderr[-3000:]
     result = json.loads(p.stdout.strip().splitlines()[-1])
@@ -76,13 +77,17 @@ def test_headless_demo_writes_an_rrd_with_the_dashboard_paths(demo):
     assert 0.8 * DRIVE_S * 50 < len(v) < 1.6 * DRIVE_S * 50
     assert content[rrlog.CAMERA]["rows"] > DRIVE_S * 5
     assert content[rrlog.PATH]["rows"] > DRIVE_S * 2  # the path arrives in segments, batch by batch
-    # Plausible values: speed near the 60 km/h target, delays near the demo's default
-    # netem model both ways (the 4G GEV, median 60 ms).
+    # Plausible values: speed near the 60 km/h target, delays near netem's configured 40 ms:
+    # the endpoints' clock-sync estimates, and netem's own account of every sample.
     assert abs(np.median(v) - SPEED_MS) < 1.0, np.median(v)
     assert abs(np.median(content[rrlog.V_D]["scalars"]) - SPEED_MS) < 1.5
     for path in (rrlog.DELAY_FWD, rrlog.DELAY_BACK):
         d = content[path]["scalars"]
-        assert len(d) > 20 and 45 < np.median(d) < 85, (path, np.median(d))
+        assert len(d) > 20 and DELAY_MS - 2 < np.median(d) < DELAY_MS + 10, (path, np.median(d))
+    for path in ("netem/delay/forward/fwd", "netem/delay/backward/back", "netem/delay/backward/state"):
+        d = content[path]["scalars"]
+        assert len(d) > 100 and DELAY_MS - 1 < np.median(d) < DELAY_MS + 5, (path, np.median(d))
+    assert content["netem/count/forwarded"]["scalars"][-1] > 500
     assert np.max(np.abs(content[rrlog.E_LAT]["scalars"])) < 1.0
     assert np.abs(content[rrlog.F_C]["scalars"]).max() > 0
     texts = [t[0] if isinstance(t, list) else t for t in content[rrlog.EVENTS]["texts"]]
@@ -123,8 +128,10 @@ def test_raw_log_round_trip_through_replay(demo, tmp_path):
     assert demo["result"]["dashboard"]["raw_records"] == len(first)
     ep = f"tcp/127.0.0.1:{free_port()}"
     again, rrd = tmp_path / "again.wdraw", tmp_path / "again.rrd"
-    dash = _start_dashboard(["--listen", ep, "--vehicle-id", "dash", "--raw", str(again), "--save", str(rrd),
-                             "--summary", "-"], demo["env"], tmp_path / "ready")
+    cfg = tmp_path / "net.toml"  # the demo's ends listened behind netem
+    cfg.write_text('[network]\nsubscribe_prefix = "wavedrive-netem/out"\n')
+    dash = _start_dashboard(["--config", str(cfg), "--listen", ep, "--vehicle-id", "dash", "--raw", str(again),
+                             "--save", str(rrd), "--summary", "-"], demo["env"], tmp_path / "ready")
     try:
         speed = 2.0
         p = subprocess.run([*WAVEDRIVE, "replay", str(demo["raw"]), "--connect", ep, "--speed", str(speed), "--wait", "1"],
@@ -155,7 +162,8 @@ def test_sim_rrd_has_the_live_entity_paths(demo, tmp_path):
     assert p.returncode == 0, p.stderr
     _verify(rrd)
     sim = rrlog.read_rrd(str(rrd))
-    live = set(demo["content"]) - set(rrlog.LIVE_ONLY)  # the simulator has no camera and no input device
+    # The simulator has no camera, no input device and no netem.
+    live = {k for k in demo["content"] if not k.startswith(rrlog.NETEM + "/")} - set(rrlog.LIVE_ONLY)
     assert live <= set(sim), live - set(sim)
     assert np.allclose(sim[rrlog.DELAY_FWD]["scalars"], 100.0) and np.allclose(sim[rrlog.DELAY_BACK]["scalars"], 40.0)
     v = sim[rrlog.V]["scalars"]
@@ -316,7 +324,10 @@ def test_a_simulated_reference_overlays_a_live_recording(demo, tmp_path):
     rid = "live-vs-sim-test"
     ep = f"tcp/127.0.0.1:{free_port()}"
     live, sim, merged = tmp_path / "live.rrd", tmp_path / "sim.rrd", tmp_path / "merged.rrd"
-    with DashboardProcess(listen=ep, vehicle_id="dash", save=str(live), recording_id=rid, env=demo["env"]) as dash:
+    cfg = tmp_path / "net.toml"
+    cfg.write_text('[network]\nsubscribe_prefix = "wavedrive-netem/out"\n')
+    with DashboardProcess(listen=ep, vehicle_id="dash", save=str(live), recording_id=rid, env=demo["env"],
+                          config_path=str(cfg)) as dash:
         p = subprocess.run([*WAVEDRIVE, "replay", str(demo["raw"]), "--connect", ep, "--speed", "0", "--wait", "1"],
                            env=demo["env"], capture_output=True, text=True, timeout=60)
         assert p.returncode == 0, p.stderr
@@ -335,24 +346,3 @@ def test_a_simulated_reference_overlays_a_live_recording(demo, tmp_path):
     for path in (rrlog.V, rrlog.CAR, rrlog.DELAY_FWD):
         assert path in content and f"{rrlog.SIM_PREFIX}/{path}" in content, path
     assert not any(k.startswith(f"{rrlog.SIM_PREFIX}/{rrlog.SIM_PREFIX}") for k in content)
-
-
-def test_demo_through_netem_records_the_configured_delays(tmp_path, child_env):
-    from wavedrive.common.demo import netem_available
-
-    if not netem_available():
-        pytest.skip("`wavedrive netem` (issue 5) is not on this branch yet; the demo cannot inject delay")
-    rrd = tmp_path / "netem.rrd"
-    p = subprocess.run([*WAVEDRIVE, "demo", "--headless", "--duration", "5", "--delay", "const:40", "--rrd", str(rrd),
-                        "--json", "--quiet", "--no-camera"], env=child_env, cwd=tmp_path, capture_output=True, text=True,
-                       timeout=120)
-    assert p.returncode == 0, p.stderr[-3000:]
-    content = rrlog.read_rrd(str(rrd))
-    for path in (rrlog.DELAY_FWD, rrlog.DELAY_BACK):  # the endpoints' clock-sync estimates
-        d = content[path]["scalars"]
-        assert len(d) > 20 and 35 < np.median(d) < 60, (path, np.median(d))
-    for path in ("netem/delay/forward/fwd", "netem/delay/backward/back", "netem/delay/backward/state"):  # netem's own
-        d = content[path]["scalars"]
-        assert len(d) > 100 and 39 < np.median(d) < 45, (path, np.median(d))
-    assert content["netem/count/forwarded"]["scalars"][-1] > 500
-    assert abs(np.median(content[rrlog.V]["scalars"]) - SPEED_MS) < 1.5
