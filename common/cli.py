@@ -47,7 +47,11 @@ COMMANDS: dict[str, tuple[object, str]] = {
 }
 
 
-def _build(parser: argparse.ArgumentParser, table: dict, argv: list[str], prog: str) -> int:
+def _resolve(parser: argparse.ArgumentParser, table: dict, argv: list[str], prog: str):
+    """Find the command module for argv and parse its arguments: (module, args).
+
+    Prints help or a clear error and raises SystemExit when argv names no command.
+    """
     names = sorted(table)
     if not argv or argv[0] in ("-h", "--help") or argv[0] not in table:
         width = max((len(n) for n in names), default=4)
@@ -58,26 +62,34 @@ def _build(parser: argparse.ArgumentParser, table: dict, argv: list[str], prog: 
         if argv and argv[0] not in ("-h", "--help") and argv[0] not in table:
             parser.parse_args(argv[:1])  # prints a clear "invalid choice" error and exits 2
         parser.parse_args(["--help"] if not argv else argv[:1])
-        return 2
+        raise SystemExit(2)
     name, rest = argv[0], argv[1:]
     target, help_text = table[name]
     sub = argparse.ArgumentParser(prog=f"{prog} {name}", description=help_text)
     if isinstance(target, dict):
-        return _build(sub, target, rest, f"{prog} {name}")
+        return _resolve(sub, target, rest, f"{prog} {name}")
     module = importlib.import_module(str(target))
     module.add_arguments(sub)
-    args = sub.parse_args(rest)
-    return int(module.run(args) or 0)
+    return module, sub.parse_args(rest)
+
+
+def _root() -> argparse.ArgumentParser:
+    return argparse.ArgumentParser(
+        prog="wavedrive",
+        description="Delay-robust teleoperation of remote vehicles: wave variables, adaptive RBFN control, Zenoh runtime.",
+    )
+
+
+def parse(argv: list[str]):
+    """Parse a command line without running it: (module, args); SystemExit on an invalid one."""
+    return _resolve(_root(), COMMANDS, list(argv), "wavedrive")
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = argparse.ArgumentParser(
-        prog="wavedrive",
-        description="Delay-robust teleoperation of remote vehicles: wave variables, adaptive RBFN control, Zenoh runtime.",
-    )
     try:
-        return _build(parser, COMMANDS, argv, "wavedrive")
+        module, args = _resolve(_root(), COMMANDS, argv, "wavedrive")
+        return int(module.run(args) or 0)
     except KeyboardInterrupt:
         return 130
 
