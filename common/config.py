@@ -11,6 +11,7 @@ are errors that name the file and the key)::
     [camera]       # capture or synthetic render, JPEG size/quality/rate
     [operator]     # input device, scripted driver, window
     [operator.mapping]  # wheel/pedal axes (written by `wavedrive operator --calibrate`)
+    [safety]       # link-loss watchdog, speed limit, command authentication keys
 
 Sections for other parts (netem, dashboard, safety, vesc) are added here, one
 Struct each, with defaults so an old file stays valid.
@@ -97,10 +98,8 @@ class VehicleConfig(_Section):
     ``backend``: ``sim`` (the 3-DOF plant in real time) or ``vesc``.
     ``preset``: vehicle parameter preset ``full`` or ``scale``.
     ``rate_hz``: control rate (the paper's 20 ms period is 50 Hz).
-    ``link_timeout_s``: forward-wave age after which the vehicle brakes to a
-    stop (the safety issue replaces this with its graded watchdog).
-    ``auto_arm``: arm on the first valid forward wave (lab default; the
-    safety issue requires an explicit arming action).
+    (The link watchdog and arming live in ``[safety]``: arming is always an
+    explicit, authenticated operator request.)
     ``scenario``, ``speed_kmh``: the scenario (`wavedrive.common.scenario`)
     whose road the synthetic camera draws; with the sim backend and
     ``scenario_plant`` the plant also starts at the scenario's initial speed,
@@ -112,8 +111,6 @@ class VehicleConfig(_Section):
     backend: Literal["sim", "vesc"] = "sim"
     preset: Literal["full", "scale"] = "full"
     rate_hz: Annotated[float, Meta(gt=0, le=1000)] = 50.0
-    link_timeout_s: Annotated[float, Meta(gt=0, le=60)] = 0.5
-    auto_arm: bool = True
     scenario: str = "lateral"
     speed_kmh: Annotated[float, Meta(ge=0, le=300)] = 60.0
     scenario_plant: bool = True
@@ -192,6 +189,53 @@ class OperatorConfig(_Section):
     mapping: InputMapping = InputMapping()
 
 
+class SafetyConfig(_Section):
+    """Safe behaviour on the vehicle and who may command it (`wavedrive.vehicle.safety`,
+    `wavedrive.common.auth`).
+
+    Link-loss watchdog, on the age of the newest *valid* forward wave on the
+    vehicle's own monotonic clock: up to ``hold_s`` [s] the last command is
+    held (the follower keeps running on the last wave); then the car coasts
+    (zero drive force) with the steering held; after ``brake_after_s`` [s] it
+    brakes to a stop with the steering centred and latches STOPPED. Defaults:
+    150 ms is 7.5 periods at 50 Hz and 46 ms above the default 4G model's p99
+    one-way delay (104 ms); the chance that a 50 Hz stream over that model
+    shows a gap above 150 ms is about 1e-17 per wave without loss, 5e-12 with
+    1 % random loss and 5e-7 with 10 % (`wavedrive bench safety`), so a
+    spurious coast is rare even on a lossy link, while a real outage is
+    acted on within 8 periods. 300 ms bounds the blind coast to 150 ms more
+    (the same gap probability at 300 ms with 10 % loss is 1.5e-14).
+
+    ``key_file``: the per-vehicle pre-shared drive key (hex), shared by the
+    operator and the vehicle; empty: authentication OFF (a lab on one
+    machine; the vehicle warns at start-up). The file must not be readable by
+    group or others. ``estop_key_file``: an optional second key that can only
+    e-stop (for a safety observer). ``max_age_s``: an authenticated command
+    whose newest vehicle timestamp it echoes is older than this on the
+    vehicle's clock is rejected as too old.
+
+    Delay-aware speed limit (``speed_limit``): the allowed speed v satisfies
+    v (rtt + brake_after_s) + v^2 / (2 a) <= ``stop_margin_m`` [m] (0: the
+    preset's default, 40 m full-size, 2 m scale), with a = ``brake_decel_mps2``
+    (0: 0.8 |F_min| / m) and rtt the measured round-trip delay
+    (``rtt_default_s`` until one is measured).
+    """
+
+    hold_s: Annotated[float, Meta(gt=0, le=10)] = 0.15
+    brake_after_s: Annotated[float, Meta(gt=0, le=20)] = 0.30
+    key_file: str = ""
+    estop_key_file: str = ""
+    max_age_s: Annotated[float, Meta(gt=0, le=60)] = 1.0
+    speed_limit: bool = True
+    stop_margin_m: Annotated[float, Meta(ge=0, le=10000)] = 0.0
+    brake_decel_mps2: Annotated[float, Meta(ge=0, le=50)] = 0.0
+    rtt_default_s: Annotated[float, Meta(ge=0, le=60)] = 0.25
+
+    def __post_init__(self) -> None:
+        if self.brake_after_s <= self.hold_s:
+            raise ValueError(f"brake_after_s ({self.brake_after_s}) must be greater than hold_s ({self.hold_s})")
+
+
 VehicleId = Annotated[str, Meta(pattern=r"^[A-Za-z0-9_.\-]+$", max_length=64)]
 
 
@@ -204,6 +248,7 @@ class Config(_Section):
     controller: ControllerConfig = ControllerConfig()
     camera: CameraConfig = CameraConfig()
     operator: OperatorConfig = OperatorConfig()
+    safety: SafetyConfig = SafetyConfig()
 
     def keys(self) -> keys_mod.Keys:
         """The publish/subscribe keys this configuration selects."""

@@ -9,10 +9,16 @@ Key layout::
     op      fwd      ForwardWave    latest-value, seq-filtered; REAL_TIME, express, DROP
     op      input    OperatorInput  latest-value telemetry; DATA, DROP
     op      event    ModeEvent      reliable FIFO; INTERACTIVE_HIGH, BLOCK
+    op      estop    ModeEvent      reliable FIFO; REAL_TIME, express, BLOCK (e-stop only)
     veh     back     BackwardWave   latest-value, seq-filtered; REAL_TIME, express, DROP
     veh     state    VehicleState   latest-value telemetry, seq-filtered; DATA_HIGH, DROP
     veh     camera   CameraFrame    droppable; DATA_LOW, DROP (never delays control)
     veh     event    ModeEvent      reliable FIFO; INTERACTIVE_HIGH, BLOCK
+
+With authentication on (``[safety] key_file``), every ``op/*`` command
+stream except ``op/input`` carries `wire.Sealed` envelopes around the listed
+message (`wavedrive.common.auth`). ``op/estop`` is the one stream an
+e-stop-only credential may use; it accepts nothing but STOPPED.
 
 ``origin`` names the publishing side, so each direction of the link is one
 sub-tree (``*/<id>/op/**`` is operator -> vehicle, ``*/<id>/veh/**`` vehicle ->
@@ -80,8 +86,9 @@ BACK = Stream("veh", "back", wire.BackwardWave, Delivery.LATEST, "REAL_TIME", "D
 STATE = Stream("veh", "state", wire.VehicleState, Delivery.LATEST, "DATA_HIGH", "DROP")
 CAMERA = Stream("veh", "camera", wire.CameraFrame, Delivery.DROPPABLE, "DATA_LOW", "DROP")
 VEH_EVENT = Stream("veh", "event", wire.ModeEvent, Delivery.RELIABLE, "INTERACTIVE_HIGH", "BLOCK")
+ESTOP = Stream("op", "estop", wire.ModeEvent, Delivery.RELIABLE, "REAL_TIME", "BLOCK", express=True)
 
-STREAMS: tuple[Stream, ...] = (FWD, INPUT, OP_EVENT, BACK, STATE, CAMERA, VEH_EVENT)
+STREAMS: tuple[Stream, ...] = (FWD, INPUT, OP_EVENT, BACK, STATE, CAMERA, VEH_EVENT, ESTOP)
 BY_SUFFIX: dict[str, Stream] = {s.suffix: s for s in STREAMS}
 
 _VALID_CHUNK = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789-_.")

@@ -8,8 +8,14 @@ Schema evolution (msgspec ``docs/schema-evolution.rst``): messages are encoded
 as maps, so a field may only ever be *appended* with a default value; a newer
 sender's extra fields are ignored by an older receiver, an older sender's
 missing fields take their defaults. Never rename, re-type or remove a field.
-This is how the authentication tag and the energy accounting of later issues
-are meant to arrive (e.g. ``mac: bytes = b""`` appended to `ForwardWave`).
+Energy accounting and similar additions arrive this way.
+
+Authentication does *not* append a field: a command is wrapped whole in a
+`Sealed` envelope (see `wavedrive.common.auth`) whose MAC covers the exact
+bytes of the inner message. Re-encoding a decoded message is not guaranteed to
+reproduce the sender's bytes (a newer sender's extra fields are dropped), so a
+MAC over a re-encoding would break schema evolution; a MAC over an opaque
+``body`` cannot.
 
 Validation: every physical float is bounded with `Meta` (``ge``/``le``), which
 also rejects NaN and the infinities, so nothing non-finite gets through
@@ -53,6 +59,8 @@ Seq = Annotated[int, Meta(ge=0, le=2**63 - 1)]
 Nanos = Annotated[int, Meta(ge=0, le=2**63 - 1)]
 #: A unit-interval or normalised input axis, [-1, 1] with a little slack.
 Axis = Annotated[float, Meta(ge=-1.5, le=1.5)]
+#: A 63-bit nonce (the vehicle process's session id; msgspec bounds are int64).
+Nonce = Annotated[int, Meta(ge=0, le=2**63 - 1)]
 #: Free text with a length limit.
 Text = Annotated[str, Meta(max_length=256)]
 Pair = tuple[Wave, Wave]
@@ -102,6 +110,8 @@ class BackwardWave(_Msg, tag="back"):
     vehicle used: its seq, its send time (operator clock) and its arrival time
     (vehicle clock). With ``t_send_ns`` (vehicle clock) and the arrival time on
     the operator clock, that is the four timestamps of one NTP exchange.
+    ``session``: the vehicle process's random session id (new at every start);
+    authenticated commands must carry it back (`wavedrive.common.auth`).
     """
 
     seq: Seq
@@ -110,6 +120,7 @@ class BackwardWave(_Msg, tag="back"):
     echo_seq: int = -1
     echo_t_send_ns: Nanos = 0
     echo_t_recv_ns: Nanos = 0
+    session: Nonce = 0
 
 
 class CameraFrame(_Msg, tag="frame"):
@@ -140,6 +151,9 @@ class VehicleState(_Msg, tag="state"):
     ``e_yaw`` [rad]. ``controller_us``: the tracking controller's step time.
     ``mode``: the current `Mode`. ``link_age_ms``: age of the newest forward wave
     on the vehicle clock when this period started (-1: none yet).
+    ``session``: the vehicle's session id (see `BackwardWave`). ``v_limit``
+    [m/s]: the delay-aware speed limit in force. ``rtt_ms``: the round-trip
+    delay it was computed from (-1: none measured yet).
     """
 
     seq: Seq
@@ -164,13 +178,19 @@ class VehicleState(_Msg, tag="state"):
     controller_us: Micros = 0.0
     mode: Mode = Mode.DISARMED
     link_age_ms: Annotated[float, Meta(ge=-1.0, le=1e9)] = -1.0
+    session: Nonce = 0
+    v_limit: Speed = 0.0
+    rtt_ms: Annotated[float, Meta(ge=-1.0, le=1e9)] = -1.0
 
 
 class ModeEvent(_Msg, tag="event"):
     """A mode change or status event, published reliably.
 
-    ``origin``: "vehicle" or "operator". ``mode``: the mode after the event.
-    ``reason``: why (e.g. "link timeout", "armed by operator").
+    ``origin``: "vehicle" or "operator" (or an e-stop client's name).
+    ``mode``: the mode after the event (from the vehicle), or the mode
+    requested (to the vehicle: ARMED = arm, STOPPED = e-stop, DISARMED).
+    ``reason``: why (e.g. "link lost", "armed by operator").
+    ``pedals_at_rest``: an arming request asserts both pedals are released.
     """
 
     seq: Seq
@@ -178,6 +198,7 @@ class ModeEvent(_Msg, tag="event"):
     origin: Text
     mode: Mode
     reason: Text = ""
+    pedals_at_rest: bool = False
 
 
 class OperatorInput(_Msg, tag="input"):
@@ -203,8 +224,30 @@ class OperatorInput(_Msg, tag="input"):
     ready: bool = False
 
 
-Message = Union[ForwardWave, BackwardWave, CameraFrame, VehicleState, ModeEvent, OperatorInput]
-MESSAGE_TYPES: tuple[type, ...] = (ForwardWave, BackwardWave, CameraFrame, VehicleState, ModeEvent, OperatorInput)
+class Sealed(_Msg, tag="sealed"):
+    """An authenticated envelope around one encoded message (`wavedrive.common.auth`).
+
+    ``kid``: which pre-shared key sealed it ("drive": the operator; "estop":
+    an e-stop-only credential). ``session``: the vehicle session id the
+    sender last heard (0: none). ``echo_ns``: the vehicle-clock send time of
+    the newest vehicle message the sender had received (0: none); the vehicle
+    judges freshness on its own clock from it. ``seq``: strictly increasing
+    per (kid, stream). ``t_send_ns``: sender monotonic clock. ``body``: the
+    encoded inner message. ``mac``: HMAC-SHA256 over all of the above, the
+    vehicle id and the stream (`auth.mac_input`).
+    """
+
+    kid: Annotated[str, Meta(max_length=32)]
+    session: Nonce
+    echo_ns: Nanos
+    seq: Seq
+    t_send_ns: Nanos
+    body: Annotated[bytes, Meta(max_length=65536)]
+    mac: Annotated[bytes, Meta(min_length=32, max_length=32)]
+
+
+Message = Union[ForwardWave, BackwardWave, CameraFrame, VehicleState, ModeEvent, OperatorInput, Sealed]
+MESSAGE_TYPES: tuple[type, ...] = (ForwardWave, BackwardWave, CameraFrame, VehicleState, ModeEvent, OperatorInput, Sealed)
 
 _encoder = msgspec.msgpack.Encoder()
 _decoder = msgspec.msgpack.Decoder(Message)

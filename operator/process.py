@@ -33,8 +33,15 @@ class OperatorNode:
     """One operator station: `tick(now_ns)` once per period, `on_frame` for camera frames."""
 
     def __init__(self, cfg: config.Config, bus, core, device, clock: Callable[[], int] = time.monotonic_ns,
-                 decode_frames: bool = True) -> None:
+                 decode_frames: bool = True, sealer=None) -> None:
+        from wavedrive.operator.safety import OperatorSafety
+
         self.cfg, self.bus, self.core, self.device, self.clock = cfg, bus, core, device, clock
+        self.sealer = sealer  # a wavedrive.common.auth.Sealer, or None (authentication off)
+        # A scripted driver (a device that leads the wave channel itself) arms once at its start.
+        self.safety = OperatorSafety(auto_arm=hasattr(device, "lead"),
+                                     rest_tolerance=cfg.operator.mapping.pedal_rest_tolerance)
+        self.fwd_suppressed = 0
         self.keys = cfg.keys()
         self.rejects = wire.RejectCounter()
         self._lock = threading.Lock()
@@ -76,9 +83,8 @@ class OperatorNode:
         self.reading = None
         self.frame_img = None
         self.frame_age_ms: float | None = None
-        self._estop_prev = False
-        self._arm_prev = False
         self.events_seen: list[dict] = []
+        self.requests_sent: list[dict] = []
 
     # --- per period -------------------------------------------------------------
 
@@ -139,19 +145,22 @@ class OperatorNode:
         if not (math.isfinite(u_l[0]) and math.isfinite(u_l[1])):
             u_l = (0.0, 0.0)
         lb = self.last_back
-        msg = wire.ForwardWave(
-            seq=self.seq, t_send_ns=self.clock(), u=(float(u_l[0]), float(u_l[1])),
-            echo_seq=lb[0].seq if lb else -1, echo_t_send_ns=lb[0].t_send_ns if lb else 0,
-            echo_t_recv_ns=lb[1] if lb else 0,
-        )
-        self.bus.publish(self.keys.pub(keys.FWD), wire.encode(msg), keys.FWD)
-        self.seq += 1
-        self.sent += 1
-        if reading.estop and not self._estop_prev:
-            self.publish_event(wire.Mode.STOPPED, "operator e-stop")
-        if reading.arm and not self._arm_prev and reading.ready:
-            self.publish_event(wire.Mode.ARMED, "operator arm")
-        self._estop_prev, self._arm_prev = reading.estop, reading.arm
+        two_way = lb is not None and lb[0].echo_seq >= 0
+        decision = self.safety.step(now_ns, reading, two_way, self.mode, heard=lb is not None)
+        # An authenticated command must carry the vehicle's session: nothing to send before hearing it.
+        if decision.send_fwd and (self.sealer is None or lb is not None):
+            msg = wire.ForwardWave(
+                seq=self.seq, t_send_ns=self.clock(), u=(float(u_l[0]), float(u_l[1])),
+                echo_seq=lb[0].seq if lb else -1, echo_t_send_ns=lb[0].t_send_ns if lb else 0,
+                echo_t_recv_ns=lb[1] if lb else 0,
+            )
+            self.bus.publish(self.keys.pub(keys.FWD), self._seal(keys.FWD, wire.encode(msg), msg.t_send_ns), keys.FWD)
+            self.seq += 1
+            self.sent += 1
+        else:
+            self.fwd_suppressed += 1
+        for mode, why, at_rest in decision.requests:
+            self.publish_event(mode, why, pedals_at_rest=at_rest)
         if self.ticks % 5 == 0:
             inp = wire.OperatorInput(
                 seq=self.ticks // 5, t_send_ns=self.clock(), F_l=_c(x_l[0], 1e6), ddelta_l=_c(x_l[1], 1e3),
@@ -162,10 +171,21 @@ class OperatorNode:
             self.bus.publish(self.keys.pub(keys.INPUT), wire.encode(inp), keys.INPUT)
         self.ticks += 1
 
-    def publish_event(self, mode: wire.Mode, reason: str) -> None:
-        ev = wire.ModeEvent(seq=self.seq_event, t_send_ns=self.clock(), origin="operator", mode=mode, reason=reason)
+    def _seal(self, stream, body: bytes, t_send_ns: int) -> bytes:
+        """``body`` as sent: sealed (MAC, sequence, the vehicle session and
+        newest vehicle time we heard) when a key is configured."""
+        if self.sealer is None:
+            return body
+        lb = self.last_back
+        return self.sealer.seal(stream.suffix, body, t_send_ns, session=lb[0].session if lb else 0,
+                                echo_ns=lb[0].t_send_ns if lb else 0)
+
+    def publish_event(self, mode: wire.Mode, reason: str, pedals_at_rest: bool = False) -> None:
+        ev = wire.ModeEvent(seq=self.seq_event, t_send_ns=self.clock(), origin="operator", mode=mode, reason=reason,
+                            pedals_at_rest=pedals_at_rest)
         self.seq_event += 1
-        self.bus.publish(self.keys.pub(keys.OP_EVENT), wire.encode(ev), keys.OP_EVENT)
+        self.requests_sent.append({"mode": mode.value, "reason": reason})
+        self.bus.publish(self.keys.pub(keys.OP_EVENT), self._seal(keys.OP_EVENT, wire.encode(ev), ev.t_send_ns), keys.OP_EVENT)
 
     def on_frame(self, msg: wire.CameraFrame, t_recv: int) -> bool:
         """Decode one frame (JPEG); returns whether it decoded. Latency is
@@ -227,6 +247,10 @@ class OperatorNode:
             "clock_min_rtt_ms": None if self.sync.min_rtt_ns is None else round(self.sync.min_rtt_ns / 1e6, 4),
             "vehicle_mode": self.mode,
             "vehicle_events": self.events_seen,
+            "requests_sent": self.requests_sent[-20:],
+            "fwd_suppressed": self.fwd_suppressed,
+            "device_lost": self.safety.device_lost,
+            "auth": self.sealer is not None,
             "device": getattr(self.device, "name", ""),
             "driving_s": 0.0 if self.t_start is None or self.t_prev is None else round((self.t_prev - self.t_start) / 1e9, 3),
         }
@@ -313,13 +337,21 @@ def main(cfg: config.Config, *, duration_s: float = 0.0, summary_path: str | Non
         pygame.display.init()  # joystick/keyboard need the event system even without a window
     if o.driver == "keyboard" and display is None:
         raise ValueError("the keyboard driver needs a window; use --driver scripted or joystick with --headless")
+    sealer = None
+    if cfg.safety.key_file:
+        from wavedrive.common import auth
+
+        # Sequence numbers start at the wall clock in microseconds: above any a
+        # previous run of this operator used (see wavedrive.common.auth).
+        sealer = auth.Sealer(auth.load_key(cfg.safety.key_file, "safety.key_file"), cfg.vehicle_id,
+                             seq0=time.time_ns() // 1000)
     device = make_device(o.driver, cfg, params)
     core = make_core(params, 1.0 / o.rate_hz)
     period_ns = int(round(1e9 / o.rate_hz))
     node = None
     try:
         with bus_mod.ZenohBus(cfg.network, clock=clock) as bus:
-            node = OperatorNode(cfg, bus, core, device, clock)
+            node = OperatorNode(cfg, bus, core, device, clock, sealer=sealer)
             notifier.ready(f"operator {cfg.vehicle_id} {device.name}")
             next_t = clock()
             last_show = 0

@@ -12,6 +12,7 @@ SAMPLES = [
     wire.VehicleState(seq=1, t_send_ns=9, t=0.02, x=1.0, y=2.0, yaw=0.1, v=16.6, yaw_rate=0.01, mode=wire.Mode.ARMED, e_lat=0.2),
     wire.ModeEvent(seq=0, t_send_ns=5, origin="vehicle", mode=wire.Mode.STOPPED, reason="link timeout"),
     wire.OperatorInput(seq=8, t_send_ns=6, F_l=100.0, ddelta_l=0.1, steer=0.2, throttle=0.3, brake=0.0, device="keyboard", ready=True),
+    wire.Sealed(kid="drive", session=2**62 + 5, echo_ns=77, seq=10, t_send_ns=11, body=b"\x81\xa1a\x01", mac=bytes(range(32))),
 ]
 
 

@@ -1,22 +1,28 @@
 """The vehicle's mode machine: the one place that decides whether the car may move.
 
-Pure: times are passed in (monotonic ns), nothing is read or published here;
-the process publishes the `Transition` events this returns.
+Pure: times are passed in (monotonic ns, the vehicle's own clock), nothing is
+read or published here; the process publishes every `Transition` returned
+(a refused request is returned too, with ``old == new``, so the operator
+hears why).
 
-Current policy (lab default; the safety issue replaces it with the graded
-watchdog, explicit arming, authenticated e-stop):
+Modes (`wire.Mode`):
 
-- boot in DISARMED; with ``auto_arm`` the first fresh forward wave that
-  echoes a backward wave arms (the link works both ways: the operator hears
-  the car, and its driver clock starts on that same period);
-- ARMED -> STOPPED (latched) when the newest forward wave is older than
-  ``link_timeout_s`` on the vehicle's own clock;
-- an operator ModeEvent requesting ARMED re-arms from DISARMED/STOPPED if the
-  link is fresh; one requesting STOPPED is an e-stop;
-- any backend fault -> FAULT (latched until re-armed with the fault gone).
+- DISARMED: at boot, and when a fault clears. Never moves (brake, steering
+  centred).
+- ARMED: follows the operator, through the graded link watchdog
+  (`wavedrive.vehicle.safety.watchdog_phase`): the last command is held up
+  to ``hold_s``; then zero drive force with the steering held; after
+  ``brake_after_s`` the car latches STOPPED.
+- STOPPED: latched safe stop (link lost, e-stop, operator shutdown): brake,
+  steering centred. Leaves only on an explicit re-arm.
+- FAULT: the actuator backend reports a fault; latched while it lasts, then
+  DISARMED (or STOPPED if an e-stop came meanwhile).
 
-While not ARMED, `gate` replaces the controller's command by a braking
-command with the steering centred.
+Arming (from DISARMED or STOPPED) needs an explicit operator request that
+asserts both pedals are at rest, no fault, and a fresh link both ways: the
+newest valid forward wave younger than ``hold_s`` and echoing one of the
+vehicle's backward waves. An e-stop is accepted in every mode and overrides
+everything; it releases only on a re-arm.
 """
 
 from __future__ import annotations
@@ -25,10 +31,13 @@ from dataclasses import dataclass
 
 from wavedrive.common.signals import Command
 from wavedrive.common.wire import Mode
+from wavedrive.vehicle.safety import Phase, watchdog_phase
 
 
 @dataclass(frozen=True, slots=True)
 class Transition:
+    """A mode change (or, with ``old == new``, a refused request) at ``t_ns``, with its reason."""
+
     t_ns: int
     old: Mode
     new: Mode
@@ -36,60 +45,109 @@ class Transition:
 
 
 class ModeMachine:
-    """``link_timeout_s``: forward-wave age that stops the car. ``brake_force``
-    [N, negative]: the stopping force applied while not ARMED."""
+    """``hold_s``, ``brake_after_s`` [s]: watchdog thresholds on the link age.
+    ``brake_force`` [N, negative]: the stopping force while not ARMED (the
+    backend's ``safe_stop`` applies the same)."""
 
-    def __init__(self, link_timeout_s: float, brake_force: float, auto_arm: bool = True) -> None:
+    def __init__(self, hold_s: float, brake_after_s: float, brake_force: float) -> None:
+        if not 0 < hold_s < brake_after_s:
+            raise ValueError(f"need 0 < hold_s < brake_after_s, got {hold_s}, {brake_after_s}")
         self.mode = Mode.DISARMED
-        self.link_timeout_ns = int(link_timeout_s * 1e9)
+        self.hold_ns = int(round(hold_s * 1e9))
+        self.brake_ns = int(round(brake_after_s * 1e9))
         self.brake_force = brake_force
-        self.auto_arm = auto_arm
         self._pending: list[Transition] = []
         self.fault_reason: str | None = None
+        self.estop_latched = False
+        self._held_delta = 0.0
+        self.phase = Phase.NONE
 
     def _go(self, t_ns: int, new: Mode, reason: str) -> None:
         if new != self.mode:
             self._pending.append(Transition(t_ns, self.mode, new, reason))
             self.mode = new
 
+    def _refuse(self, t_ns: int, reason: str) -> None:
+        self._pending.append(Transition(t_ns, self.mode, self.mode, reason))
+
+    def _flush(self) -> list[Transition]:
+        out, self._pending = self._pending, []
+        return out
+
     def link_fresh(self, link_age_ns: int | None) -> bool:
-        return link_age_ns is not None and link_age_ns <= self.link_timeout_ns
+        """The newest valid forward wave is within the hold threshold."""
+        return link_age_ns is not None and 0 <= link_age_ns <= self.hold_ns
 
     def update(self, t_ns: int, link_age_ns: int | None, fault: str | None, two_way: bool = True) -> list[Transition]:
-        """One period: ``link_age_ns`` of the newest valid forward wave (None: none
-        yet), ``fault``: the backend's fault reason, ``two_way``: that wave
-        echoes one of ours. Returns the transitions."""
+        """One period: ``link_age_ns`` of the newest valid forward wave on the
+        vehicle clock (None: none yet), ``fault``: the backend's fault reason
+        (None: healthy). Returns the transitions."""
         if fault:
             self.fault_reason = fault
             self._go(t_ns, Mode.FAULT, f"backend fault: {fault}")
-        elif self.mode == Mode.ARMED and not self.link_fresh(link_age_ns):
-            self._go(t_ns, Mode.STOPPED, "link timeout: no forward wave for "
-                     f"{(link_age_ns or 0) / 1e6:.0f} ms")
-        elif self.mode == Mode.DISARMED and self.auto_arm and two_way and self.link_fresh(link_age_ns):
-            self._go(t_ns, Mode.ARMED, "auto-arm: link up both ways")
-        out, self._pending = self._pending, []
-        return out
+        elif self.mode == Mode.FAULT:
+            was, self.fault_reason = self.fault_reason, None
+            if self.estop_latched:
+                self._go(t_ns, Mode.STOPPED, f"fault cleared ({was}); e-stop still latched")
+            else:
+                self._go(t_ns, Mode.DISARMED, f"fault cleared ({was})")
+        elif self.mode == Mode.ARMED:
+            self.phase = watchdog_phase(link_age_ns, self.hold_ns, self.brake_ns)
+            if self.phase in (Phase.BRAKE, Phase.NONE):
+                self._go(t_ns, Mode.STOPPED, "link lost: no valid forward wave for "
+                         f"{(link_age_ns or 0) / 1e6:.0f} ms (limit {self.brake_ns / 1e6:.0f} ms)")
+        if self.mode != Mode.ARMED:
+            self.phase = Phase.NONE
+        return self._flush()
 
-    def request(self, t_ns: int, mode: Mode, reason: str, link_age_ns: int | None, fault: str | None) -> list[Transition]:
-        """An operator request (arm, e-stop). Returns the transitions."""
+    def request(self, t_ns: int, mode: Mode, reason: str, link_age_ns: int | None, fault: str | None,
+                two_way: bool = True, pedals_at_rest: bool = False) -> list[Transition]:
+        """An (authenticated) operator or e-stop request: ``mode`` ARMED = arm,
+        STOPPED = e-stop, DISARMED = disarm. Returns the transitions, refusals included."""
+        why = f": {reason}" if reason else ""
         if mode == Mode.STOPPED:
-            self._go(t_ns, Mode.STOPPED, f"e-stop: {reason}" if reason else "e-stop")
-        elif mode == Mode.ARMED and self.mode != Mode.ARMED:
-            if fault:
-                pass  # cannot arm a faulted car
-            elif self.link_fresh(link_age_ns):
-                self._go(t_ns, Mode.ARMED, f"armed by operator{': ' + reason if reason else ''}")
+            self.estop_latched = True
+            if self.mode == Mode.FAULT:
+                self._refuse(t_ns, f"e-stop latched while faulted{why}")
+            else:
+                self._go(t_ns, Mode.STOPPED, f"e-stop{why}")
+        elif mode == Mode.ARMED:
+            if self.mode == Mode.ARMED:
+                pass
+            elif fault or self.mode == Mode.FAULT:
+                self._refuse(t_ns, f"arm refused: fault ({fault or self.fault_reason})")
+            elif not pedals_at_rest:
+                self._refuse(t_ns, "arm refused: pedals not at rest")
+            elif not self.link_fresh(link_age_ns):
+                age = "no forward wave yet" if link_age_ns is None else f"newest forward wave {link_age_ns / 1e6:.0f} ms old"
+                self._refuse(t_ns, f"arm refused: link not fresh ({age})")
+            elif not two_way:
+                self._refuse(t_ns, "arm refused: the operator has not heard the vehicle yet")
+            else:
+                self.estop_latched = False
+                self._go(t_ns, Mode.ARMED, f"armed by operator{why}")
         elif mode == Mode.DISARMED:
-            self._go(t_ns, Mode.DISARMED, f"disarmed by operator{': ' + reason if reason else ''}")
-        out, self._pending = self._pending, []
-        return out
+            if self.mode in (Mode.ARMED, Mode.STOPPED) and not self.estop_latched:
+                self._go(t_ns, Mode.DISARMED, f"disarmed by operator{why}")
+        return self._flush()
 
     @property
     def armed(self) -> bool:
         return self.mode == Mode.ARMED
 
-    def gate(self, cmd: Command) -> Command:
-        """The command allowed to reach the actuators in the current mode."""
-        if self.mode == Mode.ARMED:
-            return cmd
+    def command(self, cmd: Command, F_cap: float = float("inf")) -> Command:
+        """The command allowed to reach the actuators in the current mode and
+        watchdog phase (call after `update`). ``F_cap`` [N]: the speed
+        limiter's bound on the drive force."""
+        if self.mode != Mode.ARMED:
+            return Command(F=self.brake_force, delta=0.0)
+        if self.phase == Phase.HOLD:
+            self._held_delta = cmd.delta
+            return Command(F=max(min(cmd.F, F_cap), self.brake_force), delta=cmd.delta)
+        if self.phase == Phase.COAST:
+            return Command(F=min(0.0, F_cap), delta=self._held_delta)
         return Command(F=self.brake_force, delta=0.0)
+
+    def gate(self, cmd: Command) -> Command:
+        """Back-compatible name of `command` without a speed cap."""
+        return self.command(cmd)

@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import secrets
 import sys
 import threading
 import time
@@ -35,6 +36,7 @@ from wavedrive.common.clocksync import ClockSync
 from wavedrive.common.signals import Command, Measurement
 from wavedrive.common.stats import Samples, rss_mb
 from wavedrive.vehicle.modes import ModeMachine
+from wavedrive.vehicle.safety import RttMonitor, speed_limit_for
 
 
 #: Periods excluded from the period-error statistics: the first second runs
@@ -67,20 +69,29 @@ class VehicleNode:
     """
 
     def __init__(self, cfg: config.Config, bus, backend, core, params, clock: Callable[[], int] = time.monotonic_ns,
-                 scenario=None) -> None:
+                 scenario=None, verifier=None, session: int = 0) -> None:
         self.cfg, self.bus, self.backend, self.core, self.params = cfg, bus, backend, core, params
         self.scenario = scenario  # a wavedrive.common.scenario.Scenario, or None
         self.clock = clock
         self.keys = cfg.keys()
         self.rejects = wire.RejectCounter()
         self._lock = threading.Lock()
-        self.fwd = bus_mod.MessageSlot(wire.ForwardWave, self.rejects, self._lock)
+        # With authentication the verifier enforces strict sequence order, so the
+        # slot's own filter (which lets a restarted sender back in) is off.
+        self.verifier = verifier  # a wavedrive.common.auth.Verifier, or None (auth off)
+        self.session = session
+        self.fwd = bus_mod.MessageSlot(wire.ForwardWave, self.rejects, self._lock, seq_filter=verifier is None)
         self.events = bus_mod.MessageQueue(wire.ModeEvent, self.rejects, self._lock)
+        self.estops = bus_mod.MessageQueue(wire.ModeEvent, self.rejects, self._lock)
         self._subs = [
-            bus.subscribe(self.keys.sub(keys.FWD), self.fwd),
-            bus.subscribe(self.keys.sub(keys.OP_EVENT), self.events),
+            bus.subscribe(self.keys.sub(s), self._gate(s, h))
+            for s, h in ((keys.FWD, self.fwd), (keys.OP_EVENT, self.events), (keys.ESTOP, self.estops))
         ]
-        self.mode = ModeMachine(cfg.vehicle.link_timeout_s, brake_force=params.F_min, auto_arm=cfg.vehicle.auto_arm)
+        sc = cfg.safety
+        self.mode = ModeMachine(sc.hold_s, sc.brake_after_s, brake_force=params.F_min)
+        self.rtt = RttMonitor(default_s=sc.rtt_default_s)
+        self.limit = speed_limit_for(sc, params) if sc.speed_limit else None
+        self.v_limit = float("inf")
         self.t0 = clock()
         self.u_f: tuple[float, float] | None = None  # None: the core holds its steady state
         self.t_sc0: int | None = None  # scenario clock origin: first arming
@@ -104,9 +115,17 @@ class VehicleNode:
         self.max_e_lat = 0.0
         self.max_e_v = 0.0
         self.transitions: list[dict] = []
+        self.refusals: list[dict] = []
         self._state_every = max(1, round(cfg.vehicle.rate_hz / cfg.vehicle.state_rate_hz))
         self._core_reset = False
         self.last_state: wire.VehicleState | None = None
+
+    def _gate(self, stream, handler):
+        if self.verifier is None:
+            return handler
+        from wavedrive.common.auth import AuthGate
+
+        return AuthGate(self.verifier, stream.suffix, handler, self.rejects, self._lock)
 
     # --- inputs ---------------------------------------------------------------
 
@@ -123,6 +142,7 @@ class VehicleNode:
             if ex is not None:
                 # Vehicle is "local" here: the operator->vehicle leg is this exchange's backward leg.
                 self.delay_fwd_ms.add(ex.backward_ns / 1e6)
+                self.rtt.add(t_recv_ns, ex.rtt_ns)
         self.delay_fwd_raw_ms.add((t_recv_ns - msg.t_send_ns) / 1e6)
         return True
 
@@ -140,12 +160,18 @@ class VehicleNode:
         fault = self.backend.faulted()
         fault = (fault if isinstance(fault, str) else "backend fault") if fault else None
         trans = []
-        for ev, _t in self.events.drain():
-            if ev.origin == "operator":
-                trans += self.mode.request(now_ns, ev.mode, ev.reason, age, fault)
         two_way = self.last_fwd is not None and self.last_fwd[0].echo_seq >= 0
+        for ev, _t in self.estops.drain():
+            if ev.mode != wire.Mode.STOPPED:  # the e-stop stream can only stop
+                self.rejects.add(self.keys.sub(keys.ESTOP), wire.Rejected("forbidden", f"{ev.mode.value} on the e-stop stream"))
+                continue
+            trans += self.mode.request(now_ns, ev.mode, f"{ev.origin[:64]}: {ev.reason}", age, fault)
+        for ev, _t in self.events.drain():
+            trans += self.mode.request(now_ns, ev.mode, ev.reason, age, fault, two_way, ev.pedals_at_rest)
         trans += self.mode.update(now_ns, age, fault, two_way)
         for tr in trans:
+            if tr.old == tr.new:  # a refused request: published below, changes nothing
+                continue
             if tr.new == wire.Mode.ARMED:
                 if self.t_sc0 is None:
                     self.t_sc0 = now_ns
@@ -172,7 +198,11 @@ class VehicleNode:
             ctrl_us = float(step.controller_us)  # the controller alone, timed by the core
         self.controller_us.add(ctrl_us)
 
-        cmd = self.mode.gate(step.cmd)
+        F_cap = float("inf")
+        if self.limit is not None:
+            self.v_limit = self.limit.allowed(self.rtt.value_ns(now_ns) / 1e9)
+            F_cap = self.limit.force_cap(meas.vx, self.v_limit) if _finite(meas.vx) else self.params.F_min
+        cmd = self.mode.command(step.cmd, F_cap)
         if not _finite(cmd.F, cmd.delta):
             self.nonfinite += 1
             cmd = Command(F=self.params.F_min, delta=0.0)
@@ -192,7 +222,7 @@ class VehicleNode:
             seq=self.seq_back, t_send_ns=self.clock(), w=(float(w[0]), float(w[1])),
             echo_seq=last[0].seq if last else -1,
             echo_t_send_ns=last[0].t_send_ns if last else 0,
-            echo_t_recv_ns=last[1] if last else 0,
+            echo_t_recv_ns=last[1] if last else 0, session=self.session,
         )
         self.bus.publish(self.keys.pub(keys.BACK), wire.encode(back), keys.BACK)
         self.seq_back += 1
@@ -217,7 +247,9 @@ class VehicleNode:
                 v_ref=_clean(ref.v_xd), x_ref=_clean(ref.X_d), y_ref=_clean(ref.Y_d),
                 e_lat=_clean(e_lat), e_v=_clean(e_v), e_yaw=_clean(e_yaw),
                 controller_us=min(ctrl_us, 1e9), mode=self.mode.mode,
-                link_age_ms=-1.0 if age is None else min(age / 1e6, 1e9),
+                link_age_ms=-1.0 if age is None else min(age / 1e6, 1e9), session=self.session,
+                v_limit=_clean(self.v_limit) if self.limit is not None else 0.0,
+                rtt_ms=self.rtt.value_ns(now_ns) / 1e6 if self.rtt.measured() else -1.0,
             )
             try:
                 payload = wire.encode(st)
@@ -229,13 +261,16 @@ class VehicleNode:
                 self.state_sent += 1
                 self.last_state = st
         for tr in trans:
-            self.publish_event(tr.new, tr.reason, tr.t_ns)
+            self.publish_event(tr.new, tr.reason, tr.t_ns, record=tr.old != tr.new)
         self.ticks += 1
 
-    def publish_event(self, mode: wire.Mode, reason: str, t_ns: int | None = None) -> None:
+    def publish_event(self, mode: wire.Mode, reason: str, t_ns: int | None = None, record: bool = True) -> None:
+        """Publish a mode event (``record``: a transition, kept for the summary;
+        else a refusal, in ``refusals``)."""
         ev = wire.ModeEvent(seq=self.seq_event, t_send_ns=self.clock(), origin="vehicle", mode=mode, reason=reason[:256])
         self.seq_event += 1
-        self.transitions.append({"t": round(((t_ns or self.clock()) - self.t0) / 1e9, 3), "mode": mode.value, "reason": reason})
+        entry = {"t": round(((t_ns or self.clock()) - self.t0) / 1e9, 3), "mode": mode.value, "reason": reason}
+        (self.transitions if record else self.refusals).append(entry)
         self.bus.publish(self.keys.pub(keys.VEH_EVENT), wire.encode(ev), keys.VEH_EVENT)
 
     def publish_frame(self, frame: int, t_cap: int, t_send: int, w: int, h: int, jpeg: bytes) -> None:
@@ -262,6 +297,11 @@ class VehicleNode:
             "scenario_s": None if self.t_sc0 is None or self.last_state is None else round(self.last_state.t - (self.t_sc0 - self.t0) / 1e9, 3),
             "clock_offset_ms": round(self.sync.offset_ns / 1e6, 4),
             "transitions": self.transitions,
+            "refusals": self.refusals[-20:],
+            "auth": self.verifier is not None,
+            "auth_rejected": dict(self.verifier.counts) if self.verifier is not None else {},
+            "auth_accepted": self.verifier.accepted if self.verifier is not None else 0,
+            "session": f"{self.session:016x}",
         }
         d.update(self.controller_us.summary("controller_us", digits=1))
         d.update(self.delay_fwd_ms.summary("delay_fwd_ms"))
@@ -373,12 +413,31 @@ def start_camera(cfg: config.Config, node: VehicleNode, params):
     return streamer, cap
 
 
+def make_verifier(cfg: config.Config, session: int):
+    """The command verifier for ``[safety]`` (None: authentication off).
+    Raises `auth.KeyFileError` naming the file for a bad or exposed key."""
+    from wavedrive.common import auth
+
+    sc = cfg.safety
+    if not sc.key_file:
+        return None
+    drive = auth.load_key(sc.key_file, "safety.key_file")
+    estop = auth.load_key(sc.estop_key_file, "safety.estop_key_file") if sc.estop_key_file else None
+    return auth.vehicle_verifier(cfg.vehicle_id, session, sc.max_age_s, drive, estop,
+                                 streams=(keys.FWD.suffix, keys.OP_EVENT.suffix, keys.ESTOP.suffix))
+
+
 def main(cfg: config.Config, *, duration_s: float = 0.0, summary_path: str | None = None,
          initial_speed: float | None = None, stop: bus_mod.StopFlag | None = None) -> int:
     from wavedrive.common.params import preset
     from wavedrive.vehicle.backend import make_backend
 
     params = preset(cfg.vehicle.preset)
+    session = secrets.randbits(63) or 1
+    verifier = make_verifier(cfg, session)  # key-file errors stop the start-up here
+    if verifier is None:
+        print("wavedrive vehicle: WARNING: command authentication is OFF ([safety] key_file not set);"
+              " anyone on this Zenoh network can drive the car", file=sys.stderr, flush=True)
     stop = stop or bus_mod.StopFlag()
     notifier = sdnotify.Notifier()
     clock = time.monotonic_ns
@@ -403,7 +462,8 @@ def main(cfg: config.Config, *, duration_s: float = 0.0, summary_path: str | Non
     try:
         with bus_mod.ZenohBus(cfg.network, clock=clock) as bus:
             node = VehicleNode(cfg, bus, backend, core, params, clock,
-                               scenario=scenario if cfg.vehicle.scenario_plant else None)
+                               scenario=scenario if cfg.vehicle.scenario_plant else None,
+                               verifier=verifier, session=session)
             node.publish_event(node.mode.mode, "boot")
             if cfg.camera.enabled:
                 streamer, cap = start_camera(cfg, node, params)

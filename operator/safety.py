@@ -1,0 +1,87 @@
+"""Operator-side safety logic (pure; one call per control period).
+
+Decides, from the input device's reading and what the operator knows about
+the link and the vehicle, whether to send drive commands this period and
+which requests (arm, e-stop) to send:
+
+- Input device lost (wheel unplugged): stop sending forward waves at once
+  and send one e-stop ("input device lost"); the vehicle's watchdog would
+  stop the car anyway, the e-stop makes it immediate and latched.
+- E-stop button/key: one e-stop request per press (rising edge).
+- Arm button/key: one arming request per press, only with both pedals at
+  rest (within ``rest_tolerance``) and a link that works both ways (the
+  vehicle has echoed one of our forward waves). The request asserts the
+  pedals are at rest; the vehicle checks the rest itself.
+- ``auto_arm`` (the scripted driver, whose script is the operator's explicit
+  action): arm once at the start of the drive (the first period that hears
+  the vehicle, which is when the script's clock starts), retrying every
+  ``retry_s`` until the vehicle reports ARMED; never re-arm by itself after
+  the vehicle has stopped.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from wavedrive.common.wire import Mode
+
+
+@dataclass
+class Decision:
+    """``send_fwd``: publish this period's forward wave. ``requests``: (mode, reason, pedals_at_rest)."""
+
+    send_fwd: bool = True
+    requests: list[tuple[Mode, str, bool]] = field(default_factory=list)
+
+
+class OperatorSafety:
+    def __init__(self, auto_arm: bool = False, rest_tolerance: float = 0.05, retry_s: float = 0.5) -> None:
+        self.auto_arm = auto_arm
+        self.tol = rest_tolerance
+        self.retry_ns = int(retry_s * 1e9)
+        self._estop_prev = False
+        self._arm_prev = False
+        self.device_lost = False
+        self._was_armed = False
+        self._last_auto: int | None = None
+        self.last_refusal = ""
+
+    def pedals_at_rest(self, reading) -> bool:
+        return bool(reading.ready) and reading.throttle <= self.tol and reading.brake <= self.tol
+
+    def step(self, now_ns: int, reading, two_way: bool, vehicle_mode: str, heard: bool | None = None) -> Decision:
+        """``reading``: the device's `Reading`. ``two_way``: the vehicle echoes
+        our forward waves. ``vehicle_mode``: the mode last reported ("?" unknown).
+        ``heard``: a backward wave has arrived (default: ``two_way``); the
+        scripted start arms on the first one, as this period's forward wave
+        echoes it (the vehicle checks the two-way link itself)."""
+        heard = two_way if heard is None else heard
+        d = Decision()
+        if vehicle_mode == Mode.ARMED.value:
+            self._was_armed = True
+        if not reading.connected:
+            d.send_fwd = False
+            if not self.device_lost:
+                self.device_lost = True
+                d.requests.append((Mode.STOPPED, "input device lost", False))
+            return d
+        if self.device_lost:  # never drive again on a device that came and went
+            d.send_fwd = False
+            return d
+        if reading.estop and not self._estop_prev:
+            d.requests.append((Mode.STOPPED, "operator e-stop", False))
+        at_rest = self.pedals_at_rest(reading)
+        if reading.arm and not self._arm_prev:
+            if not at_rest:
+                self.last_refusal = "release both pedals to arm"
+            elif not two_way:
+                self.last_refusal = "link not up both ways"
+            else:
+                self.last_refusal = ""
+                d.requests.append((Mode.ARMED, "operator arm", True))
+        self._estop_prev, self._arm_prev = bool(reading.estop), bool(reading.arm)
+        if (self.auto_arm and not self._was_armed and heard and at_rest
+                and (self._last_auto is None or now_ns - self._last_auto >= self.retry_ns)):
+            self._last_auto = now_ns
+            d.requests.append((Mode.ARMED, "scripted driver start", True))
+        return d
