@@ -21,10 +21,13 @@ COMMANDS: dict[str, tuple[object, str]] = {
     "demo": ("wavedrive.common.demo", "simulated vehicle and operator on this machine, over Zenoh"),
     "echo": ("wavedrive.common.echo", "print decoded messages on a key expression (one line each)"),
     "router": ("wavedrive.common.router", "a Zenoh router, for both ends to meet over 4G"),
+    "keygen": ("wavedrive.common.keygen", "write a new per-vehicle command key file (mode 0600)"),
+    "estop": ("wavedrive.common.estop", "send an authenticated e-stop to a vehicle"),
     "bench": (
         {
             "sim": ("wavedrive.vehicle.bench", "simulator speed and RBFN controller step time"),
             "transport": ("wavedrive.common.bench_transport", "control latency, camera latency, loop jitter, RSS over Zenoh"),
+            "safety": ("wavedrive.vehicle.safety_bench", "stopping time/distance after link loss; watchdog threshold statistics"),
         },
         "benchmarks (print what they measure)",
     ),

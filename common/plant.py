@@ -147,6 +147,15 @@ class Plant:
         roll, gx, gy = self._env_terms(env)
         w = env.wind
         X, Y, psi, vx, vy, r, d = self.state
+        if vx <= 0.0 and F <= 0.0 and abs(vy) < 1e-3 and abs(r) < 1e-3:
+            # Standstill with the brakes on: the brakes hold the car (friction never
+            # drives it backwards; integrating -F/m through RK4 stages would creep it
+            # back by ~0.5 (F/m) dt^2 per step). Only the steering still moves.
+            ks, ddmax = self._c[13], self._c[14]
+            for _ in range(n):
+                d += h * min(max(ks * (dc - d), -ddmax), ddmax)
+            self.state = (X, Y, psi, 0.0, 0.0, 0.0, d)
+            return F, dc
         for _ in range(n):
             # classic RK4, written out over the seven states
             a1, b1, c1, d1, e1, f1, g1 = f(psi, vx, vy, r, d, F, dc, roll, gx, gy, w)

@@ -189,3 +189,19 @@ def test_scripted_start_arms_once_and_never_rearms_after_a_stop():
     s.step(700 * MS, _reading(), True, "ARMED")
     for t in range(10):
         assert s.step((800 + 600 * t) * MS, _reading(), True, "STOPPED").requests == []
+
+
+def test_a_braked_car_at_standstill_stays_put_and_centres_its_steering():
+    from wavedrive.common.plant import Plant
+    from wavedrive.common.signals import Command, Environment
+
+    for name in ("full", "scale"):
+        p = preset(name)
+        pl = Plant(p, (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.1))
+        for _ in range(50):
+            pl.step(Command(p.F_min, 0.0), Environment(), 0.02)
+        X = pl.state[0]
+        for _ in range(250):  # 5 s braked at standstill
+            pl.step(Command(p.F_min, 0.0), Environment(), 0.02)
+        assert pl.state[3] == 0.0 and abs(pl.state[0] - X) < 1e-9, name
+        assert abs(pl.state[6]) < 1e-6
