@@ -184,17 +184,23 @@ def zenoh_config(net: NetworkConfig, *, router: bool = False):
     """A zenoh.Config from ``[network]`` (JSON5 values, see the zenoh 1.x schema)."""
     import zenoh
 
-    conf = zenoh.Config()
+    # ``zenoh_config``: a Zenoh JSON5 file (e.g. the router's TLS/auth/ACL set-up)
+    # as the base; the settings below override it, endpoints only when given.
+    conf = zenoh.Config.from_file(net.zenoh_config) if net.zenoh_config else zenoh.Config()
+    if net.zenoh_config and router:
+        return conf if not net.listen else _endpoints(conf, net)
     conf.insert_json5("mode", json.dumps("router" if router else net.mode))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(net.multicast_scouting))
     if not router:
         conf.insert_json5("scouting/gossip/enabled", json.dumps(net.gossip))
-    conf.insert_json5("listen/endpoints", json.dumps(list(net.listen)))
-    conf.insert_json5("connect/endpoints", json.dumps(list(net.connect)))
+    if net.listen or not net.zenoh_config:
+        conf.insert_json5("listen/endpoints", json.dumps(list(net.listen)))
+    if net.connect or not net.zenoh_config:
+        conf.insert_json5("connect/endpoints", json.dumps(list(net.connect)))
     if net.mode == "client" and not router:
         # Keep trying to reach the router: after a router restart a client
         # must come back on its own (safety issue's fault test).
-        conf.insert_json5("connect/timeout_ms", json.dumps(-1))
+        conf.insert_json5("connect/timeout_ms", json.dumps(net.connect_timeout_ms))
     if net.tls.enabled:
         tls = {"root_ca_certificate": net.tls.root_ca_certificate, "enable_mtls": net.tls.enable_mtls}
         for name in ("listen_certificate", "listen_private_key", "connect_certificate", "connect_private_key"):
@@ -208,6 +214,13 @@ def zenoh_config(net: NetworkConfig, *, router: bool = False):
         conf.insert_json5(
             "transport/auth/usrpwd", json.dumps({"user": net.auth.user, "password": password})
         )
+    return conf
+
+
+def _endpoints(conf, net: NetworkConfig):
+    conf.insert_json5("listen/endpoints", json.dumps(list(net.listen)))
+    if net.connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(net.connect)))
     return conf
 
 

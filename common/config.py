@@ -77,6 +77,13 @@ class NetworkConfig(_Section):
     Zenoh endpoints such as ``tcp/127.0.0.1:7447``. ``multicast_scouting``:
     off by default (explicit endpoints only). ``gossip``: peer gossip
     scouting (harmless with netem, whose key spaces are disjoint).
+    ``zenoh_config``: a Zenoh JSON5 file used as the base session config
+    (the router's TLS, user/password dictionary and ACL:
+    ``deploy/zenoh/router-secure.json5``); the keys above override it, the
+    endpoints only when given. ``connect_timeout_ms``: how long a client keeps
+    trying to reach its router at open (-1: for ever, so a service started
+    before its router comes up by itself; a finite value makes a refused or
+    unreachable router an error at open).
     ``publish_prefix``/``subscribe_prefix``: the key spaces (see
     `wavedrive.common.keys`); equal unless a delay injector bridges them.
     """
@@ -90,6 +97,8 @@ class NetworkConfig(_Section):
     subscribe_prefix: Prefix = keys_mod.DEFAULT_PREFIX
     tls: TlsConfig = TlsConfig()
     auth: AuthConfig = AuthConfig()
+    zenoh_config: str = ""
+    connect_timeout_ms: Annotated[int, Meta(ge=-1, le=3_600_000)] = -1
 
 
 class VehicleConfig(_Section):

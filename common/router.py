@@ -17,12 +17,15 @@ from wavedrive.common import config, sdnotify
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     config.add_common_arguments(p)
+    p.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config as the base (TLS, auth, ACL: deploy/zenoh/router-secure.json5)")
 
 
 def run(args: argparse.Namespace) -> int:
     try:
         cfg = config.from_args(args)
-        if not cfg.network.listen:
+        if getattr(args, "zenoh_config", None):
+            cfg = config.merge(cfg, {"network": {"zenoh_config": args.zenoh_config}}, source="command line")
+        if not cfg.network.listen and not cfg.network.zenoh_config:
             cfg = config.merge(cfg, {"network": {"listen": ["tcp/0.0.0.0:7447"]}})
     except config.ConfigError as e:
         print(f"wavedrive router: {e}", file=sys.stderr)
@@ -31,9 +34,15 @@ def run(args: argparse.Namespace) -> int:
     bus_mod.install_signal_handlers(stop)
     notifier = sdnotify.Notifier()
     wd = notifier.watchdog_interval_s() or 1.0
-    with bus_mod.ZenohBus(cfg.network, router=True) as b:
-        print(f"wavedrive router: zid {b.session.zid()} listening on {', '.join(cfg.network.listen)}", flush=True)
-        notifier.ready(f"listening on {', '.join(cfg.network.listen)}")
+    try:
+        b = bus_mod.ZenohBus(cfg.network, router=True)
+    except Exception as e:  # a bad Zenoh config file, a port in use, a TLS file missing
+        print(f"wavedrive router: cannot start: {e}", file=sys.stderr)
+        return 2
+    where = ", ".join(cfg.network.listen) or cfg.network.zenoh_config
+    with b:
+        print(f"wavedrive router: zid {b.session.zid()} listening on {where}", flush=True)
+        notifier.ready(f"listening on {where}")
         while not stop.wait(min(wd, 1.0)):
             notifier.watchdog()
         notifier.stopping()

@@ -1,0 +1,122 @@
+"""Transport security with the shipped example: test CA script, a router started from
+deploy/zenoh/router-secure.json5 (TLS + mutual TLS + user/password + ACL), real clients."""
+
+import pathlib
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from wavedrive.common import bus as bus_mod
+from wavedrive.common import config, keys
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def secure_router(tmp_path_factory):
+    d = tmp_path_factory.mktemp("tls")
+    tls = d / "tls"
+    subprocess.run(["bash", str(ROOT / "deploy/tls/make-test-ca.sh"), str(tls), "car1"], check=True, capture_output=True, timeout=60)
+    port = free_port()
+    text = (ROOT / "deploy/zenoh/router-secure.json5").read_text()
+    text = text.replace("/etc/wavedrive/tls", str(tls)).replace("tls/0.0.0.0:7447", f"tls/127.0.0.1:{port}")
+    conf = d / "router.json5"
+    conf.write_text(text)
+    env = {**__import__("os").environ}
+    env.pop("NOTIFY_SOCKET", None)
+    router = subprocess.Popen([sys.executable, "-m", "wavedrive.common", "router", "--zenoh-config", str(conf)],
+                              env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = router.stdout.readline()  # printed once it listens
+    assert "listening" in line, router.stderr.read()
+    yield tls, f"tls/localhost:{port}"
+    router.send_signal(signal.SIGTERM)
+    router.communicate(timeout=20)
+    assert router.returncode == 0
+
+
+def net(tls: pathlib.Path, ep: str, role: str | None, cert: bool = True, password: bool = True, user=None):
+    t = {"enabled": True, "root_ca_certificate": str(tls / "ca.pem"), "enable_mtls": cert}
+    if cert and role:
+        t.update(connect_certificate=str(tls / f"{role}.pem"), connect_private_key=str(tls / f"{role}.key"))
+    a = {}
+    if password and role:
+        a = {"user": user or f"car1-{role}", "password_file": str(tls / f"{role}.password")}
+    return msgspec_net({"mode": "client", "connect": [ep], "tls": t, "auth": a, "connect_timeout_ms": 1500})
+
+
+def msgspec_net(d):
+    return config.merge(config.Config(), {"network": d}).network
+
+
+def test_clients_without_credentials_are_refused_at_open(secure_router):
+    tls, ep = secure_router
+    plain_tcp = msgspec_net({"mode": "client", "connect": [ep.replace("tls/", "tcp/")], "connect_timeout_ms": 1500})
+    cases = {
+        "plain tcp to the TLS port": plain_tcp,
+        "TLS, no client certificate, no password": net(tls, ep, None, cert=False, password=False),
+        "client certificate, no password": net(tls, ep, "operator", password=False),
+        "password, no client certificate": net(tls, ep, "operator", cert=False),
+        "certificate and the wrong user's password": net(tls, ep, "operator", user="car1-vehicle"),
+    }
+    for what, n in cases.items():
+        with pytest.raises(Exception):
+            bus_mod.ZenohBus(n).close()
+            pytest.fail(f"{what}: the session opened")
+    bus_mod.ZenohBus(net(tls, ep, "operator")).close()  # the real credentials open
+
+
+def test_acl_lets_only_the_operator_publish_commands(secure_router):
+    tls, ep = secure_router
+    k = keys.Keys("car1")
+    got: list[bytes] = []
+    lock = threading.Lock()
+
+    def on(key, payload, t):
+        with lock:
+            got.append(payload)
+
+    with bus_mod.ZenohBus(net(tls, ep, "vehicle")) as veh, bus_mod.ZenohBus(net(tls, ep, "operator")) as op, \
+            bus_mod.ZenohBus(net(tls, ep, "observer")) as obs, bus_mod.ZenohBus(net(tls, ep, "estop")) as es, \
+            bus_mod.ZenohBus(net(tls, ep, "vehicle")) as veh2:
+        # (a session's own publications reach its own subscribers locally, without the
+        # router; so the vehicle role's attempt is made from a second vehicle session)
+        veh.subscribe(k.sub(keys.FWD), on)
+        veh.subscribe(k.sub(keys.ESTOP), on)
+        state: list[bytes] = []
+        obs.subscribe(k.sub(keys.STATE), lambda key, p, t: state.append(p))
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and not got:  # wait until routing is up
+            op.publish(k.pub(keys.FWD), b"op", keys.FWD)
+            time.sleep(0.05)
+        assert b"op" in got
+        for _ in range(20):
+            obs.publish(k.pub(keys.FWD), b"observer", keys.FWD)  # authenticated, but not the operator
+            veh2.publish(k.pub(keys.FWD), b"vehicle", keys.FWD)
+            es.publish(k.pub(keys.FWD), b"estop-on-fwd", keys.FWD)  # the e-stop role may only e-stop
+            es.publish(k.pub(keys.ESTOP), b"estop", keys.ESTOP)
+            op.publish(k.pub(keys.STATE), b"op-state", keys.STATE)  # the operator cannot fake telemetry
+            veh2.publish(k.pub(keys.STATE), b"veh-state", keys.STATE)
+            time.sleep(0.02)
+        time.sleep(0.5)
+        with lock:
+            seen = set(got)
+        assert seen == {b"op", b"estop"}, seen
+        assert set(state) == {b"veh-state"}, set(state)
+
+
+@pytest.mark.parametrize("role", ["operator", "vehicle"])
+def test_example_client_configs_are_valid(role):
+    cfg = config.load(ROOT / f"deploy/zenoh/{role}-secure.toml")
+    assert cfg.network.tls.enabled and cfg.network.tls.enable_mtls and cfg.network.auth.user == f"car1-{role}"
+    assert cfg.safety.key_file and cfg.network.mode == "client"
