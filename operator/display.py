@@ -25,6 +25,10 @@ class Hud:
     device: str = ""
     ready: bool = False
     e_lat_m: float | None = None
+    v_limit_kmh: float | None = None
+    rtt_ms: float | None = None
+    device_lost: bool = False
+    notice: str = ""
 
 
 def _fmt(x: float | None, unit: str, digits: int = 0) -> str:
@@ -91,6 +95,25 @@ class Display:
             s = font.render(text, True, colour)
             scr.blit(s, (x, 8 if font is self.big else 20))
             x += s.get_width() + 24
+        # Safety state, large and in the middle: anything but ARMED over a live link is news.
+        banner = None
+        if hud.device_lost:
+            banner = ("INPUT DEVICE LOST - no commands sent", (255, 40, 40))
+        elif hud.mode != "ARMED":
+            banner = (f"{hud.mode}" + (f" - {hud.notice}" if hud.notice else ""), (255, 60, 60))
+        elif hud.link != "up":
+            banner = (f"LINK {hud.link.upper()}", link_colour)
+        if banner is not None:
+            s = self.big.render(banner[0], True, banner[1])
+            box = pg.Surface((s.get_width() + 24, s.get_height() + 16), pg.SRCALPHA)
+            box.fill((0, 0, 0, 190))
+            x0 = (self.size[0] - box.get_width()) // 2
+            y0 = self.size[1] // 2 - box.get_height()
+            scr.blit(box, (x0, y0))
+            scr.blit(s, (x0 + 12, y0 + 8))
+        if hud.v_limit_kmh is not None or hud.rtt_ms is not None:
+            lim = self.font.render(f"limit {_fmt(hud.v_limit_kmh, 'km/h')}  rtt {_fmt(hud.rtt_ms, 'ms')}", True, (240, 220, 120))
+            scr.blit(lim, (self.size[0] - lim.get_width() - 10, 44))
         if not hud.ready:
             warn = self.big.render("release both pedals to start", True, (255, 80, 80))
             scr.blit(warn, (20, self.size[1] - 60))

@@ -229,6 +229,10 @@ class OperatorNode:
             delay_back_ms=self.delay_back.values[-1] if self.delay_back.values else None,
             frame_age_ms=self.frame_age_ms, mode=self.mode, device=getattr(self.device, "name", ""),
             ready=bool(r and r.ready), e_lat_m=None if s is None else s.e_lat,
+            v_limit_kmh=None if s is None or s.v_limit <= 0 else s.v_limit * 3.6,
+            rtt_ms=None if s is None or s.rtt_ms < 0 else s.rtt_ms,
+            device_lost=self.safety.device_lost,
+            notice=self.safety.last_refusal or (self.events_seen[-1]["reason"] if self.events_seen else ""),
         )
 
     def summary(self) -> dict:

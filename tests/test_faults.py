@@ -334,3 +334,57 @@ def test_restarted_vehicle_comes_up_disarmed_and_stays_so(tmp_path, child_env):
     summ = json.loads(vs.read_text())
     assert "ARMED" not in [t["mode"] for t in summ["transitions"]]  # boot, the operator's shutdown stop, its own
     assert summ["auth_accepted"] > 50  # the operator's waves were valid, and still did not arm it
+
+
+def test_estop_client_with_the_estop_credential_stops_and_latches(tmp_path, child_env):
+    estop_key = tmp_path / "estop.key"
+    auth.write_key(str(estop_key))
+    cfg = _config(tmp_path, "")
+    text = open(cfg).read().replace("[safety]\n", f'[safety]\nestop_key_file = "{estop_key}"\n')
+    open(cfg, "w").write(text)
+    ep, op_ep = f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"
+    vs = tmp_path / "veh.json"
+    veh = _start(["vehicle", "--config", cfg, "--listen", ep, "--no-camera", "--scenario", "longitudinal", "--summary", str(vs)], child_env)
+    op = _start(["operator", "--config", cfg, "--connect", ep, "--listen", op_ep, "--driver", "scripted",
+                 "--scenario", "longitudinal", "--speed", "60", "--headless"], child_env)
+    obs = Observer(config.NetworkConfig(connect=[ep]), keys.Keys("car1"))
+    try:
+        obs.wait(_driving, 30, "the car driving")
+        # a wrong e-stop key is refused (the car keeps driving) ...
+        bad = tmp_path / "bad.key"
+        auth.write_key(str(bad))
+        p = subprocess.run([*WAVEDRIVE, "estop", "--config", cfg, "--connect", ep, "--key", str(bad), "--kid", "estop",
+                            "--wait", "1.5"], env=child_env, capture_output=True, text=True, timeout=60)
+        assert p.returncode == 1, p.stdout + p.stderr
+        assert obs.latest().mode == wire.Mode.ARMED
+        # ... the e-stop credential stops the car, though it cannot drive it
+        t_cut = time.monotonic()
+        p = subprocess.run([*WAVEDRIVE, "estop", "--config", cfg, "--connect", ep, "--reason", "observer saw a child"],
+                           env=child_env, capture_output=True, text=True, timeout=60)
+        assert p.returncode == 0, p.stderr
+        _assert_stopped_latched(obs, t_cut - 0.5, hold_s=1.5)  # the operator keeps sending: still latched
+        reasons = [e.reason for e in obs.events if e.mode == wire.Mode.STOPPED]
+        assert any("e-stop" in r and "observer saw a child" in r for r in reasons), reasons
+    finally:
+        obs.close()
+        _stop(op)
+        rc, err = _stop(veh)
+    assert rc == 0, err[-2000:]
+    summ = json.loads(vs.read_text())
+    assert summ["auth_rejected"].get("bad_mac", 0) >= 1
+
+
+def test_exposed_or_bad_key_file_fails_at_startup_naming_it(tmp_path, child_env):
+    cfg = _config(tmp_path)
+    key = tmp_path / "car1.key"
+    os.chmod(key, 0o644)
+    for cmd in (["vehicle", "--no-camera"], ["operator", "--driver", "scripted", "--headless"]):
+        p = subprocess.run([*WAVEDRIVE, *cmd, "--config", cfg, "--listen", f"tcp/127.0.0.1:{free_port()}"],
+                           env=child_env, capture_output=True, text=True, timeout=60)
+        assert p.returncode == 2, (cmd, p.stderr)
+        assert str(key) in p.stderr and "safety.key_file" in p.stderr and "chmod 600" in p.stderr
+        assert key.read_text().strip() not in p.stderr + p.stdout  # the key is never printed
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[safety]\nhold_s = 0.5\nbrake_after_s = 0.2\n")
+    p = subprocess.run([*WAVEDRIVE, "vehicle", "--config", str(bad)], env=child_env, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and str(bad) in p.stderr and "safety" in p.stderr and "brake_after_s" in p.stderr

@@ -205,3 +205,72 @@ def test_a_braked_car_at_standstill_stays_put_and_centres_its_steering():
             pl.step(Command(p.F_min, 0.0), Environment(), 0.02)
         assert pl.state[3] == 0.0 and abs(pl.state[0] - X) < 1e-9, name
         assert abs(pl.state[6]) < 1e-6
+
+
+class FakeWheel:
+    """An input device whose connection and buttons the test controls (the real
+    JoystickDevice reports the same `Reading` fields)."""
+
+    name = "wheel"
+
+    def __init__(self):
+        self.connected, self.arm, self.throttle = True, False, 0.0
+
+    def read(self, t, dt, y_l, view):
+        if not self.connected:
+            return Reading(connected=False)
+        return Reading(F_l=2000.0 * self.throttle, throttle=self.throttle, ready=True, arm=self.arm)
+
+
+def test_unplugged_wheel_stops_the_drive_commands_and_the_car():
+    now = [5_000_000_000]
+    clock = lambda: now[0]  # noqa: E731
+    cfg = config.Config()
+    p = preset("full")
+    b = bus_mod.MemoryBus(clock)
+    be = SimBackend(p, state=(0, 0, 0, 10.0, 0, 0, 0), clock=clock)
+    veh = VehicleNode(cfg, b, be, veh_core(cfg, p), p, clock)
+    wheel = FakeWheel()
+    op = OperatorNode(cfg, b, op_core(p), wheel, clock, decode_frames=False)
+    _run(now, op, veh, 0.5)
+    assert veh.mode.mode == wire.Mode.DISARMED  # a human device never arms by itself
+    wheel.throttle, wheel.arm = 0.5, True
+    _run(now, op, veh, 0.1)
+    assert veh.mode.mode == wire.Mode.DISARMED and op.safety.last_refusal  # not with the pedal down
+    wheel.throttle, wheel.arm = 0.0, False
+    _run(now, op, veh, 0.1)
+    wheel.arm = True
+    _run(now, op, veh, 0.1)
+    assert veh.mode.armed
+    wheel.arm, wheel.throttle = False, 0.3
+    _run(now, op, veh, 1.0)
+    sent = op.sent
+    wheel.connected = False
+    _run(now, op, veh, 0.1)
+    assert op.sent == sent and op.fwd_suppressed >= 5  # no drive command after the device went
+    assert veh.mode.mode == wire.Mode.STOPPED and "input device lost" in veh.transitions[-1]["reason"]
+    wheel.connected = True
+    _run(now, op, veh, 1.0)
+    assert op.sent == sent and veh.mode.mode == wire.Mode.STOPPED
+    assert op.hud(now[0]).mode == "STOPPED"
+
+
+def test_hud_shows_the_safety_state(monkeypatch):
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    from wavedrive.operator.display import Display, Hud
+
+    d = Display(320, 200)
+    try:
+        shots = {}
+        for name, hud in {"armed": Hud(mode="ARMED", link="up", ready=True),
+                          "stopped": Hud(mode="STOPPED", link="up", ready=True, notice="link lost"),
+                          "lost": Hud(mode="ARMED", link="up", ready=True, device_lost=True)}.items():
+            d.show(hud)
+            import pygame
+
+            shots[name] = pygame.surfarray.array3d(d.screen).copy()
+        red = lambda a: int(((a[..., 0] > 200) & (a[..., 1] < 90)).sum())  # noqa: E731
+        assert red(shots["stopped"]) > red(shots["armed"]) + 200  # a red banner appears
+        assert red(shots["lost"]) > red(shots["armed"]) + 200
+    finally:
+        d.close()
