@@ -89,11 +89,17 @@ def netem_command(delay: str, endpoint: str, vehicle_id: str) -> list[str]:
 
 
 def _net_config_file(tmp: str, via_netem: bool) -> str:
-    """A config file with the key-space switch for netem (empty otherwise)."""
+    """A config file with the key-space switch for netem (if used) and a fresh
+    command key for this run (the demo drives with authenticated commands)."""
+    from wavedrive.common import auth
+
     path = os.path.join(tmp, "net.toml")
+    key = os.path.join(tmp, "demo.key")
+    auth.write_key(key)
     with open(path, "w") as f:
         if via_netem:
             f.write(f'[network]\npublish_prefix = "{keys.NETEM_IN}"\nsubscribe_prefix = "{keys.NETEM_OUT}"\n')
+        f.write(f"[safety]\nkey_file = {json.dumps(key)}\n")
     return path
 
 

@@ -274,3 +274,23 @@ def test_hud_shows_the_safety_state(monkeypatch):
         assert red(shots["lost"]) > red(shots["armed"]) + 200
     finally:
         d.close()
+
+
+def test_bench_safety_reports_the_stopping_figures(child_env):
+    import json
+    import subprocess
+    import sys
+
+    p = subprocess.run([sys.executable, "-m", "wavedrive.common", "bench", "safety", "--json"], env=child_env,
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    r = json.loads(p.stdout)
+    full, scale = r["stops"][0], r["stops"][2]
+    for s, v0 in ((full, 60 / 3.6), (scale, 2.0)):
+        a = s["max_brake_decel_mps2"]
+        # hold + coast at about v0, then full braking: t ~ 0.3 + v0/a, d ~ 0.3 v0 + v0^2 / (2a)
+        assert abs(s["stop_time_s"] - (0.3 + v0 / a)) < 0.15, s
+        assert abs(s["stop_distance_m"] - (0.3 * v0 + v0**2 / (2 * a))) < 0.1 * s["stop_distance_m"], s
+        assert s["latched_stopped_at_s"] is not None and 0.3 <= s["latched_stopped_at_s"] <= 0.34
+    assert r["stops"][1]["steering_centred_at_s"] < r["stops"][1]["stop_time_s"]
+    assert r["gap_exceed_probability_per_wave"]["loss_0"]["150ms"] < 1e-15
