@@ -113,3 +113,33 @@ def test_key_files(tmp_path):
     with pytest.raises(auth.KeyFileError, match="cannot read"):
         auth.load_key(str(tmp_path / "missing.key"))
     assert key.hex() not in repr(auth.Sealer(key, "car1")) + repr(_verifier())
+
+
+def test_a_restarted_operator_is_accepted_but_its_old_run_cannot_be_replayed():
+    import time
+
+    v = _verifier()
+    now = 10_000 * MS
+    first = auth.Sealer(KEY, "car1", seq0=time.time_ns() // 1000)
+    old = [first.seal("op/fwd", _fwd(), 1, SESSION, now) for _ in range(100)]
+    for p in old:
+        assert not isinstance(v.open("op/fwd", p, now), wire.Rejected)
+    time.sleep(0.001)
+    second = auth.Sealer(KEY, "car1", seq0=time.time_ns() // 1000)  # the operator restarted
+    assert second.seq > first.seq
+    assert not isinstance(v.open("op/fwd", second.seal("op/fwd", _fwd(), 1, SESSION, now), now), wire.Rejected)
+    assert all(v.open("op/fwd", p, now).reason == "replay" for p in old)
+
+
+def test_keygen_command(tmp_path):
+    import subprocess
+    import sys
+
+    path = tmp_path / "k.key"
+    cmd = [sys.executable, "-m", "wavedrive.common", "keygen", str(path)]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0 and stat.S_IMODE(os.stat(path).st_mode) == 0o600
+    key = path.read_text().strip()
+    assert len(bytes.fromhex(key)) == 32 and key not in p.stdout + p.stderr
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "refusing to overwrite" in p.stderr and path.read_text().strip() == key
