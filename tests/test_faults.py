@@ -111,6 +111,12 @@ def _assert_stopped_latched(obs: Observer, t_cut: float, hold_s: float = 1.0):
     t_stop, s = obs.wait(lambda s: s.mode == wire.Mode.STOPPED and abs(s.v) < 0.05, STOP_BOUND_S + 5,
                          "a stop after the link loss")
     assert t_stop - t_cut < STOP_BOUND_S, (t_stop - t_cut, STOP_BOUND_S)
+    with obs._lock:
+        before = [m for t, m in obs.states if t <= t_cut]
+    if before:
+        c = before[-1]
+        print(f"stopped {t_stop - t_cut:.2f} s and {s.x - c.x:.1f} m (x) after the cut at {c.v:.2f} m/s"
+              f" (bound {STOP_BOUND_S:.2f} s)")
     time.sleep(hold_s)
     after = obs.since(t_stop)
     assert len(after) > 10
