@@ -120,3 +120,41 @@ def test_example_client_configs_are_valid(role):
     cfg = config.load(ROOT / f"deploy/zenoh/{role}-secure.toml")
     assert cfg.network.tls.enabled and cfg.network.tls.enable_mtls and cfg.network.auth.user == f"car1-{role}"
     assert cfg.safety.key_file and cfg.network.mode == "client"
+
+
+def test_vehicle_and_operator_drive_through_the_secured_router(secure_router, tmp_path):
+    import json
+    import os
+
+    from wavedrive.common import auth
+
+    tls, ep = secure_router
+    key = tmp_path / "car1.key"
+    auth.write_key(str(key))
+    cfgs = {}
+    for role in ("operator", "vehicle"):
+        text = (ROOT / f"deploy/zenoh/{role}-secure.toml").read_text()
+        text = (text.replace("/etc/wavedrive/tls", str(tls)).replace("tls/router.example.org:7447", ep)
+                .replace("/etc/wavedrive/car1.key", str(key)))
+        cfgs[role] = tmp_path / f"{role}.toml"
+        cfgs[role].write_text(text)
+    env = dict(os.environ, SDL_VIDEODRIVER="dummy", SDL_AUDIODRIVER="dummy")
+    env.pop("NOTIFY_SOCKET", None)
+    py = [sys.executable, "-m", "wavedrive.common"]
+    vs, os_ = tmp_path / "veh.json", tmp_path / "op.json"
+    veh = subprocess.Popen([*py, "vehicle", "--config", str(cfgs["vehicle"]), "--scenario", "longitudinal", "--summary", str(vs)],
+                           env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    op = subprocess.Popen([*py, "operator", "--config", str(cfgs["operator"]), "--driver", "scripted", "--scenario", "longitudinal",
+                           "--speed", "54", "--headless", "--duration", "3", "--summary", str(os_)],
+                          env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _, err = op.communicate(timeout=60)
+        assert op.returncode == 0, err[-2000:]
+    finally:
+        veh.send_signal(signal.SIGTERM)
+        _, verr = veh.communicate(timeout=30)
+    assert veh.returncode == 0, verr[-2000:]
+    v, o = json.loads(vs.read_text()), json.loads(os_.read_text())
+    assert v["auth"] and v["auth_accepted"] > 100 and v["rejected_total"] == 0
+    assert [t["mode"] for t in v["transitions"]][:2] == ["DISARMED", "ARMED"]
+    assert o["back_msgs_received"] > 100 and o["frames_decoded"] > 20  # telemetry and camera reach the operator
