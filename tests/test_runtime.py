@@ -60,7 +60,7 @@ def test_two_processes_drive_the_lane_change_like_the_simulator(tmp_path, child_
     # The link carried the control stream both ways and the camera.
     assert veh["control_msgs_received"] >= 0.9 * op["control_msgs_sent"] > 300
     assert op["back_msgs_received"] > 300 and op["frames_decoded"] > 100 and op["frames_invalid"] == 0
-    assert veh["rejected_total"] == 0 and op["rejected_total"] == 0 and veh["nonfinite_commands"] == 0, (veh["rejected"], op["rejected"])
+    assert veh["rejected_total"] == 0 and op["rejected_total"] == 0 and veh["nonfinite_commands"] == 0
     assert [t["mode"] for t in veh["transitions"]][:2] == ["DISARMED", "ARMED"]  # boot, then armed
     # Delay measured from round trips agrees with the shared monotonic clock (same machine).
     assert abs(op["clock_offset_ms"]) < 1.0
@@ -117,11 +117,11 @@ def test_malformed_payloads_on_every_subscribed_key_are_counted_and_survived(tmp
     veh, op = _drive(tmp_path, child_env, 5.0, extra_vehicle=("--no-camera",), during=attack)
     for key in vehicle_keys:
         reasons = veh["rejected"].get(key, {})
-        assert sum(reasons.values()) == 3 * (len(JUNK) + 1), (key, reasons, veh["rejected"], veh["transitions"], veh.get("refusals"))
+        assert sum(reasons.values()) == 3 * (len(JUNK) + 1), (key, reasons)
         assert reasons.get("wrong_type") == 3 and reasons.get("malformed", 0) >= 6
     for key in operator_keys:
         reasons = op["rejected"].get(key, {})
-        assert sum(reasons.values()) == 3 * (len(JUNK) + 1), (key, reasons, veh["rejected"], veh["transitions"], veh.get("refusals"))
+        assert sum(reasons.values()) == 3 * (len(JUNK) + 1), (key, reasons)
     # Both kept running and the car kept driving on the valid stream.
     assert veh["nonfinite_commands"] == 0
     # boot, armed, then the operator's stop at its exit: the junk changed no mode
