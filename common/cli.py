@@ -25,6 +25,8 @@ COMMANDS: dict[str, tuple[object, str]] = {
     "router": ("wavedrive.common.router", "a Zenoh router, for both ends to meet over 4G"),
     "netem": ("wavedrive.netem.cli", "delay-injecting bridge between two key spaces (GEV delay, loss, traces); 'fit FILE.csv', 'set'"),
     "vesc-emulator": ("wavedrive.vehicle.vesc.emulator", "emulate a VESC (firmware side, scale-car model) on a pseudo-terminal"),
+    "keygen": ("wavedrive.common.keygen", "write a new per-vehicle command key file (mode 0600)"),
+    "estop": ("wavedrive.common.estop", "send an authenticated e-stop to a vehicle"),
     "bench": (
         {
             "sim": ("wavedrive.vehicle.bench", "simulator speed and RBFN controller step time"),
@@ -32,6 +34,7 @@ COMMANDS: dict[str, tuple[object, str]] = {
             "netem": ("wavedrive.netem.bench", "netem fidelity: scheduled vs realized delay, KS test against the GEV, with waves and camera flowing"),
             "vesc": ("wavedrive.vehicle.vesc.bench", "VESC frame decoder throughput and pty round-trip latency"),
             "controllers": ("wavedrive.vehicle.bench_controllers", "step time of every controller on the same inputs"),
+            "safety": ("wavedrive.vehicle.safety_bench", "stopping time/distance after link loss; watchdog threshold statistics"),
         },
         "benchmarks (print what they measure)",
     ),
