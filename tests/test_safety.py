@@ -4,6 +4,7 @@ speed limit, round-trip monitor, gap statistics, operator arming and device loss
 import math
 
 import numpy as np
+import pytest
 
 from wavedrive.common import auth, config, keys, wire
 from wavedrive.common import bus as bus_mod
@@ -294,3 +295,24 @@ def test_bench_safety_reports_the_stopping_figures(child_env):
         assert s["latched_stopped_at_s"] is not None and 0.3 <= s["latched_stopped_at_s"] <= 0.34
     assert r["stops"][1]["steering_centred_at_s"] < r["stops"][1]["stop_time_s"]
     assert r["gap_exceed_probability_per_wave"]["loss_0"]["150ms"] < 1e-15
+
+
+def test_speed_limiter_holds_the_car_at_the_delay_aware_limit():
+    """With a 10 m margin the full-size car may do only ~9 m/s at this link's round trip:
+    the scripted driver asks for 60 km/h, the limiter holds the car at the limit."""
+    now = [5_000_000_000]
+    clock = lambda: now[0]  # noqa: E731
+    cfg = config.merge(config.Config(), {"safety": {"stop_margin_m": 10.0}})
+    p = preset("full")
+    b = bus_mod.MemoryBus(clock)
+    dev = ScriptedDevice("longitudinal", 60.0, p)
+    be = SimBackend(p, state=(0, 0, 0, dev.scenario.v0, 0, 0, 0), clock=clock)
+    veh = VehicleNode(cfg, b, be, veh_core(cfg, p), p, clock)
+    op = OperatorNode(cfg, b, op_core(p), dev, clock, decode_frames=False)
+    _run(now, op, veh, 8.0)
+    lim = veh.limit.allowed(veh.rtt.value_ns(now[0]) / 1e9)
+    assert veh.rtt.measured() and 8.5 < lim < 10.0
+    v = be.plant.measurement().vx
+    assert veh.mode.armed and abs(v - lim) < 0.3, (v, lim)
+    assert veh.last_state.v_limit == pytest.approx(lim, rel=1e-3)
+    assert veh.limit.distance(v, veh.rtt.value_ns(now[0]) / 1e9) < 10.0 + 0.5

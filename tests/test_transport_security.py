@@ -88,7 +88,7 @@ def test_acl_lets_only_the_operator_publish_commands(secure_router):
 
     with bus_mod.ZenohBus(net(tls, ep, "vehicle")) as veh, bus_mod.ZenohBus(net(tls, ep, "operator")) as op, \
             bus_mod.ZenohBus(net(tls, ep, "observer")) as obs, bus_mod.ZenohBus(net(tls, ep, "estop")) as es, \
-            bus_mod.ZenohBus(net(tls, ep, "vehicle")) as veh2:
+            bus_mod.ZenohBus(net(tls, ep, "vehicle")) as veh2, bus_mod.ZenohBus(net(tls, ep, "netem")) as nm:
         # (a session's own publications reach its own subscribers locally, without the
         # router; so the vehicle role's attempt is made from a second vehicle session)
         veh.subscribe(k.sub(keys.FWD), on)
@@ -103,6 +103,7 @@ def test_acl_lets_only_the_operator_publish_commands(secure_router):
         for _ in range(20):
             obs.publish(k.pub(keys.FWD), b"observer", keys.FWD)  # authenticated, but not the operator
             veh2.publish(k.pub(keys.FWD), b"vehicle", keys.FWD)
+            nm.publish(k.pub(keys.FWD), b"netem", keys.FWD)  # the delay injector only writes its own key space
             es.publish(k.pub(keys.FWD), b"estop-on-fwd", keys.FWD)  # the e-stop role may only e-stop
             es.publish(k.pub(keys.ESTOP), b"estop", keys.ESTOP)
             op.publish(k.pub(keys.STATE), b"op-state", keys.STATE)  # the operator cannot fake telemetry

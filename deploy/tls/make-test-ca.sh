@@ -9,7 +9,7 @@
 #   ca.pem                       the CA certificate every end trusts (ca.key: its key)
 #   router.pem / router.key      the router's server certificate (SAN: ROUTER_HOST, localhost, 127.0.0.1)
 #   <role>.pem / <role>.key      client certificates, CN = <VEHICLE_ID>-<role>, for
-#                                role in operator, vehicle, estop, observer
+#                                role in operator, vehicle, estop, observer, netem
 #   <role>.password              that role's Zenoh password (one line)
 #   usrpwd.txt                   the router's user:password dictionary
 # Private keys and passwords are mode 0600. For tests and lab set-ups only:
@@ -40,7 +40,7 @@ issue() {  # name CN extended-key-usage subjectAltName
 
 issue router router serverAuth,clientAuth "DNS:$host,DNS:localhost,IP:127.0.0.1"
 : > usrpwd.txt
-for role in operator vehicle estop observer; do
+for role in operator vehicle estop observer netem; do
   issue "$role" "$vid-$role" clientAuth,serverAuth "DNS:$vid-$role"
   pw=$(openssl rand -hex 16)
   printf '%s\n' "$pw" > "$role.password"
