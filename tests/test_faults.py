@@ -231,6 +231,7 @@ def test_router_restart_mid_drive_both_ends_reconnect_vehicle_stopped_meanwhile(
         t_up, s = obs.wait(lambda s: s.mode == wire.Mode.STOPPED and 0 <= s.link_age_ms < 100, 15,
                            "vehicle and operator to reconnect")
         assert t_up - t_back < 10.0, t_up - t_back
+        print(f"both ends back {t_up - t_back:.2f} s after the router restarted")
         assert abs(s.v) < 0.05  # stopped meanwhile (the router was gone for > 1.5 s)
         time.sleep(1.0)
         assert all(a.mode == wire.Mode.STOPPED and abs(a.v) < 0.05 for a in obs.since(t_up))
