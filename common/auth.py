@@ -77,7 +77,8 @@ class KeyFileError(ValueError):
 
 
 def load_key(path: str, what: str = "safety.key_file") -> bytes:
-    """Read a hex key from ``path``; refuse group/world-accessible files."""
+    """Read a hex key from ``path`` (``~`` expanded); refuse group/world-accessible files."""
+    path = os.path.expanduser(path)
     try:
         st = os.stat(path)
     except OSError as e:

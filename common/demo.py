@@ -243,11 +243,13 @@ def run(args: argparse.Namespace) -> int:
                     status.close()
             interrupted = stop["flag"]
         finally:
-            # The operator first (it sends its stop event), then netem, then the vehicle.
-            for name in ("operator", "netem", "vehicle", "dashboard"):
+            # The operator first (it sends its stop event), then the vehicle, then netem
+            # (still carrying both ends' last messages: the operator's stop to the
+            # vehicle, the vehicle's stop events to the dashboard), then the dashboard.
+            for name in ("operator", "vehicle", "netem", "dashboard"):
                 p = procs.get(name)
-                if name == "dashboard" and p is not None:
-                    time.sleep(0.3)  # the vehicle's last events reach the dashboard
+                if name in ("netem", "dashboard") and p is not None:
+                    time.sleep(0.3)  # let the last samples through (netem's delay is ~60 ms)
                 if p is not None and p.poll() is None:
                     p.send_signal(signal.SIGTERM)
                     try:

@@ -216,6 +216,10 @@ class Dashboard:
         for key, payload, t in items:
             self.received += 1
             msg = wire.decode(payload)
+            if isinstance(msg, wire.Sealed):
+                # An authenticated command: the dashboard only reads, so it logs the
+                # inner message without verifying the MAC (it holds no key).
+                msg = wire.decode(msg.body)
             if isinstance(msg, wire.Rejected):
                 # Maps on keys of no wavedrive stream (netem statistics) are logged
                 # field by field; anything else that does not decode is counted.

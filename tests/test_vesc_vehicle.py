@@ -79,7 +79,8 @@ def test_vehicle_node_drives_stops_faults_and_comes_back_disarmed(tmp_path):
         emu = VescEmulator(prm, link_path=link).start()
         run_for(1.0, veh, op)
         assert backend.faulted() is None
-        assert veh.mode.mode == wire.Mode.FAULT and not veh.mode.armed
+        # the fault has cleared: the vehicle resumes DISARMED (never armed by itself)
+        assert veh.mode.mode == wire.Mode.DISARMED and not veh.mode.armed
         car = emu.snapshot()
         assert car.v == 0.0 and car.servo == pytest.approx(0.53, abs=1e-9)
         assert car.mode in (MotorMode.BRAKE, MotorMode.RELEASE)

@@ -150,7 +150,10 @@ class VehicleNode:
         return True
 
     def link_age_ns(self, now_ns: int) -> int | None:
-        return None if self.last_fwd is None else now_ns - self.last_fwd[1]
+        """Age of the newest valid forward wave on this clock. A wave can arrive (in
+        the subscriber's thread) after this period's clock reading: it is then as
+        fresh as can be, age 0, never negative."""
+        return None if self.last_fwd is None else max(0, now_ns - self.last_fwd[1])
 
     # --- one period -----------------------------------------------------------
 
