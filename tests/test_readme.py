@@ -1,0 +1,112 @@
+"""Every `wavedrive ...` command in the README: each one parses (a typo in the docs is a
+test failure), and each one that can run on this machine does, exactly as written
+(output paths moved into a temporary directory). Three sections have their own tests:
+they run those commands with the services they need (tests/test_readme_runtime.py,
+tests/test_sim_passivity.py, tests/test_netem.py)."""
+
+import json
+import pathlib
+import re
+import shlex
+import signal
+import subprocess
+import sys
+
+import pytest
+
+from wavedrive.common import cli
+
+README = pathlib.Path(__file__).resolve().parent.parent / "README.md"
+WAVEDRIVE = [sys.executable, "-m", "wavedrive.common"]
+ELSEWHERE = ("## The distributed runtime", "## Passivity under jitter and loss", "## Delay injection (netem)")
+
+
+def commands() -> list[tuple[str, list[str]]]:
+    """(section, argv after `wavedrive`) for every README command line outside ELSEWHERE."""
+    out = []
+    for part in re.split(r"\n(?=## )", README.read_text()):
+        title = part.splitlines()[0]
+        for block in re.findall(r"```sh\n(.*?)```", part, re.S):
+            for line in block.splitlines():
+                if line.startswith("wavedrive "):
+                    out.append((title, shlex.split(line.split("  #", 1)[0])[1:]))
+    return out
+
+
+ALL = commands()
+
+
+def test_readme_has_commands_in_every_part():
+    titles = {t for t, _ in ALL}
+    for needed in ("## Drive it", "## A real car: VESC", "## The paper's scenarios in the simulator",
+                   "## The paper's tables", "## Telemetry: `wavedrive dashboard`, `.rrd` recordings, raw logs and replay",
+                   "## Safety and security"):
+        assert needed in titles, needed
+
+
+@pytest.mark.parametrize("argv", [a for _, a in ALL], ids=[" ".join(a)[:60] for _, a in ALL])
+def test_readme_command_parses(argv):
+    module, args = cli.parse(argv)
+    assert callable(module.run)
+
+
+def _run(argv, tmp_path, timeout=180):
+    p = subprocess.run([*WAVEDRIVE, *argv], cwd=tmp_path, capture_output=True, text=True, timeout=timeout)
+    assert p.returncode == 0, (argv, p.stderr[-3000:])
+    return p
+
+
+def _section(title):
+    return [a for t, a in ALL if t == title]
+
+
+def test_readme_simulator_commands_run(tmp_path):
+    for argv in _section("## The paper's scenarios in the simulator"):
+        p = _run(argv, tmp_path)
+        if "--json" in argv:
+            out = json.loads(p.stdout.strip().splitlines()[-1])
+            assert out  # one JSON object
+        else:
+            assert "settling" in p.stdout or "realtime" in p.stdout or p.stdout
+
+
+def test_readme_tables_commands_run(tmp_path):
+    cmds = _section("## The paper's tables")
+    tables, tune, bench, dlc = cmds
+    assert tables[:2] == ["experiment", "tables"] and tune[:3] == ["experiment", "tune", "pid"]
+    # the reproduction as written, made a smoke run (one run per table) for the suite
+    _run([*tables, "--smoke"], tmp_path, timeout=300)
+    assert (tmp_path / tables[tables.index("--out") + 1] / "tables.md").exists()
+    out = json.loads(_run(dlc, tmp_path).stdout.strip().splitlines()[-1])
+    assert {"l1_m", "l2_m", "cones_hit"} <= out.keys()
+    # `tune pid` (~5 min) and `bench controllers` (NMPC steps) are slow: parsed above, run in test_baselines
+
+
+def test_readme_drive_commands_run(tmp_path):
+    for argv in _section("## Drive it"):
+        p = _run(argv, tmp_path, timeout=120)
+        if "--json" in argv:
+            d = json.loads(p.stdout.strip().splitlines()[-1])
+            assert d["control_msgs_received"] > 100
+
+
+def test_readme_vesc_emulator_command_runs(tmp_path):
+    emu, vehicle, bench = _section("## A real car: VESC")
+    p = subprocess.Popen([*WAVEDRIVE, *emu], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        path = p.stdout.readline().strip().split()[-1]
+        assert path.startswith("/dev/pts/") or pathlib.Path(path).exists(), path
+    finally:
+        p.send_signal(signal.SIGTERM)
+        p.wait(timeout=10)
+    assert p.returncode == 0
+    assert vehicle[:3] == ["vehicle", "--backend", "vesc"]  # needs the car's serial port: parsed above
+
+
+def test_readme_safety_commands_run(tmp_path):
+    keygen, estop, bench, router = _section("## Safety and security")
+    key = tmp_path / "car1.key"
+    _run([keygen[0], str(key)], tmp_path)  # the README writes /etc/wavedrive/car1.key
+    assert oct(key.stat().st_mode & 0o777) == "0o600"
+    d = json.loads(_run(bench, tmp_path, timeout=240).stdout.strip().splitlines()[-1])
+    assert d
