@@ -16,8 +16,10 @@ def endpoint() -> str:
 
 
 @pytest.fixture
-def child_env() -> dict:
+def child_env(tmp_path_factory) -> dict:
     env = dict(os.environ)
+    # A headless `wavedrive demo` saves its .rrd by default: not into the checkout.
+    env["WAVEDRIVE_RECORDINGS"] = str(tmp_path_factory.mktemp("recordings"))
     env["SDL_VIDEODRIVER"] = "dummy"
     env["SDL_AUDIODRIVER"] = "dummy"
     env["PYGAME_HIDE_SUPPORT_PROMPT"] = "1"
