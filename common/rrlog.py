@@ -38,6 +38,8 @@ Entity paths (`PATHS` lists the scalar ones)::
     netem/count/<counter>     Scalars: netem's received/forwarded/lost/overflow/queued totals
     netem/<key>/<field>       Scalars: every numeric field of any other statistics map
     info/run                  TextDocument, static: scenario, settings and vehicle parameters
+    sim/<any of the above>    a simulated reference written into a live recording
+                              (`record_sim` with its recording id); the views show both
 
 Timelines: ``vehicle_time`` (the vehicle's clock, seconds since its process
 started; the simulator's t), ``receive_time`` (the dashboard's clock at
