@@ -15,6 +15,7 @@ are errors that name the file and the key)::
     [netem.forward]          # operator -> vehicle (keys with origin `op`)
     [netem.forward.waves]    # per stream: waves, camera, telemetry, events
     [netem.backward]         # vehicle -> operator (keys with origin `veh`)
+    [safety]       # link-loss watchdog, speed limit, command authentication keys
 
     [dashboard]    # telemetry to rerun: viewer, web viewer, .rrd, raw log
 
@@ -85,6 +86,13 @@ class NetworkConfig(_Section):
     Zenoh endpoints such as ``tcp/127.0.0.1:7447``. ``multicast_scouting``:
     off by default (explicit endpoints only). ``gossip``: peer gossip
     scouting (harmless with netem, whose key spaces are disjoint).
+    ``zenoh_config``: a Zenoh JSON5 file used as the base session config
+    (the router's TLS, user/password dictionary and ACL:
+    ``deploy/zenoh/router-secure.json5``); the keys above override it, the
+    endpoints only when given. ``connect_timeout_ms``: how long a client keeps
+    trying to reach its router at open (-1: for ever, so a service started
+    before its router comes up by itself; a finite value makes a refused or
+    unreachable router an error at open).
     ``publish_prefix``/``subscribe_prefix``: the key spaces (see
     `wavedrive.common.keys`); equal unless a delay injector bridges them.
     """
@@ -98,6 +106,8 @@ class NetworkConfig(_Section):
     subscribe_prefix: Prefix = keys_mod.DEFAULT_PREFIX
     tls: TlsConfig = TlsConfig()
     auth: AuthConfig = AuthConfig()
+    zenoh_config: str = ""
+    connect_timeout_ms: Annotated[int, Meta(ge=-1, le=3_600_000)] = -1
 
 
 class VehicleConfig(_Section):
@@ -108,10 +118,8 @@ class VehicleConfig(_Section):
     backend against an emulated VESC on a pty, in this process).
     ``preset``: vehicle parameter preset ``full`` or ``scale``.
     ``rate_hz``: control rate (the paper's 20 ms period is 50 Hz).
-    ``link_timeout_s``: forward-wave age after which the vehicle brakes to a
-    stop (the safety issue replaces this with its graded watchdog).
-    ``auto_arm``: arm on the first valid forward wave (lab default; the
-    safety issue requires an explicit arming action).
+    (The link watchdog and arming live in ``[safety]``: arming is always an
+    explicit, authenticated operator request.)
     ``scenario``, ``speed_kmh``: the scenario (`wavedrive.common.scenario`)
     whose road the synthetic camera draws; with the sim backend and
     ``scenario_plant`` the plant also starts at the scenario's initial speed,
@@ -123,8 +131,6 @@ class VehicleConfig(_Section):
     backend: Literal["sim", "vesc", "vesc-emulator"] = "sim"
     preset: Literal["full", "scale"] = "full"
     rate_hz: Annotated[float, Meta(gt=0, le=1000)] = 50.0
-    link_timeout_s: Annotated[float, Meta(gt=0, le=60)] = 0.5
-    auto_arm: bool = True
     scenario: str = "lateral"
     speed_kmh: Annotated[float, Meta(ge=0, le=300)] = 60.0
     scenario_plant: bool = True
@@ -307,6 +313,51 @@ class DashboardConfig(_Section):
     histogram_max_ms: Annotated[float, Meta(gt=0, le=1e5)] = 400.0
     histogram_bins: Annotated[int, Meta(ge=2, le=1000)] = 80
     nice: Annotated[int, Meta(ge=0, le=19)] = 10
+class SafetyConfig(_Section):
+    """Safe behaviour on the vehicle and who may command it (`wavedrive.vehicle.safety`,
+    `wavedrive.common.auth`).
+
+    Link-loss watchdog, on the age of the newest *valid* forward wave on the
+    vehicle's own monotonic clock: up to ``hold_s`` [s] the last command is
+    held (the follower keeps running on the last wave); then the car coasts
+    (zero drive force) with the steering held; after ``brake_after_s`` [s] it
+    brakes to a stop with the steering centred and latches STOPPED. Defaults:
+    150 ms is 7.5 periods at 50 Hz and 46 ms above the default 4G model's p99
+    one-way delay (104 ms); the chance that a 50 Hz stream over that model
+    shows a gap above 150 ms is about 1e-17 per wave without loss, 5e-12 with
+    1 % random loss and 5e-7 with 10 % (`wavedrive bench safety`), so a
+    spurious coast is rare even on a lossy link, while a real outage is
+    acted on within 8 periods. 300 ms bounds the blind coast to 150 ms more
+    (the same gap probability at 300 ms with 10 % loss is 1.5e-14).
+
+    ``key_file``: the per-vehicle pre-shared drive key (hex), shared by the
+    operator and the vehicle; empty: authentication OFF (a lab on one
+    machine; the vehicle warns at start-up). The file must not be readable by
+    group or others. ``estop_key_file``: an optional second key that can only
+    e-stop (for a safety observer). ``max_age_s``: an authenticated command
+    whose newest vehicle timestamp it echoes is older than this on the
+    vehicle's clock is rejected as too old.
+
+    Delay-aware speed limit (``speed_limit``): the allowed speed v satisfies
+    v (rtt + brake_after_s) + v^2 / (2 a) <= ``stop_margin_m`` [m] (0: the
+    preset's default, 40 m full-size, 2 m scale), with a = ``brake_decel_mps2``
+    (0: 0.8 |F_min| / m) and rtt the measured round-trip delay
+    (``rtt_default_s`` until one is measured).
+    """
+
+    hold_s: Annotated[float, Meta(gt=0, le=10)] = 0.15
+    brake_after_s: Annotated[float, Meta(gt=0, le=20)] = 0.30
+    key_file: str = ""
+    estop_key_file: str = ""
+    max_age_s: Annotated[float, Meta(gt=0, le=60)] = 1.0
+    speed_limit: bool = True
+    stop_margin_m: Annotated[float, Meta(ge=0, le=10000)] = 0.0
+    brake_decel_mps2: Annotated[float, Meta(ge=0, le=50)] = 0.0
+    rtt_default_s: Annotated[float, Meta(ge=0, le=60)] = 0.25
+
+    def __post_init__(self) -> None:
+        if self.brake_after_s <= self.hold_s:
+            raise ValueError(f"brake_after_s ({self.brake_after_s}) must be greater than hold_s ({self.hold_s})")
 
 
 VehicleId = Annotated[str, Meta(pattern=r"^[A-Za-z0-9_.\-]+$", max_length=64)]
@@ -328,6 +379,7 @@ class Config(_Section):
     #: how both ends keep the wave channels passive under jitter and loss (common/passivity.py);
     #: the operator and the vehicle must use the same strategy
     passivity: PassivityConfig = PassivityConfig()
+    safety: SafetyConfig = SafetyConfig()
 
     def keys(self) -> keys_mod.Keys:
         """The publish/subscribe keys this configuration selects."""

@@ -16,6 +16,7 @@ SAMPLES = [
                     received=6, forwarded=5, lost=1, policies=["forward/waves delay=gev loss=none order=fifo bw=0"]),
     wire.NetemControl(seq=1, direction="forward", stream="waves", delay="const:300", reason="step"),
     wire.NetemControlReply(seq=1, ok=True, policies=["forward/waves delay=const:300 loss=none order=fifo bw=0"]),
+    wire.Sealed(kid="drive", session=2**62 + 5, echo_ns=77, seq=10, t_send_ns=11, body=b"\x81\xa1a\x01", mac=bytes(range(32))),
 ]
 
 
