@@ -194,6 +194,7 @@ class Dashboard:
                                                 histogram_max_ms=d.histogram_max_ms, histogram_bins=d.histogram_bins)
         self.received = 0
         self.rejected = 0
+        self.sealed = 0
         self.other = 0
         self.by_stream: dict[str, int] = {}
         self.key_exprs = [f"{cfg.network.subscribe_prefix}/{cfg.vehicle_id}/**"]
@@ -226,6 +227,15 @@ class Dashboard:
                 else:
                     self.rejected += 1
                 continue
+            sealed = getattr(wire, "Sealed", None)
+            if sealed is not None and isinstance(msg, sealed):
+                # An authenticated envelope (safety): shown, not trusted. The
+                # dashboard holds no key; the vehicle checks the MAC, not we.
+                self.sealed += 1
+                msg = wire.decode(msg.body)
+                if isinstance(msg, wire.Rejected):
+                    self.rejected += 1
+                    continue
             name = type(msg).__name__
             self.by_stream[name] = self.by_stream.get(name, 0) + 1
             if self.logger is not None:
@@ -258,6 +268,7 @@ class Dashboard:
             "messages_handled": self.received,
             "by_type": self.by_stream,
             "other_maps": self.other,
+            "sealed": self.sealed,
             "rejected": self.rejected,
             "queue_dropped": self.queue.dropped,
             "frames_dropped": self.frames.dropped,
