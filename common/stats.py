@@ -56,3 +56,15 @@ def rss_mb() -> float:
     import resource
 
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def write_summary(path: str, summary: dict) -> None:
+    """A process's end-of-run summary as one JSON object: to stdout for ``-``, else to the file."""
+    import json
+
+    text = json.dumps(summary)
+    if path == "-":
+        print(text, flush=True)
+    else:
+        with open(path, "w") as f:
+            f.write(text)

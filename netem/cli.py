@@ -22,6 +22,7 @@ import math
 import sys
 import time
 
+from wavedrive.common.stats import write_summary
 from wavedrive.common import config
 
 
@@ -101,12 +102,7 @@ def main(cfg: config.Config, *, duration_s: float = 0.0, summary_path: str | Non
             notifier.stopping()
             bridge.stop()
     if summary_path:
-        text = json.dumps(bridge.summary())
-        if summary_path == "-":
-            print(text, flush=True)
-        else:
-            with open(summary_path, "w") as f:
-                f.write(text)
+        write_summary(summary_path, bridge.summary())
     return 0
 
 

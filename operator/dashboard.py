@@ -38,6 +38,7 @@ import subprocess
 import sys
 import time
 
+from wavedrive.common.stats import write_summary
 from wavedrive.common import config
 
 VIEWER_SCHEMES = ("rerun+http://", "rerun+https://", "rerun://", "http://", "https://")
@@ -412,12 +413,7 @@ def main(cfg: config.Config, viewers: list[str], *, duration_s: float = 0.0, sum
         # Steady state, without start-up (imports, session, viewer start).
         run_wall, run_cpu = time.monotonic() - t_ready[0], time.process_time() - t_ready[1]
         summ["running_cpu_fraction"] = round(run_cpu / run_wall, 4) if run_wall > 0 else None
-        text = json.dumps(summ)
-        if summary_path == "-":
-            print(text, flush=True)
-        else:
-            with open(summary_path, "w") as f:
-                f.write(text)
+        write_summary(summary_path, summ)
     return 0
 
 

@@ -15,13 +15,13 @@ input device x_l (zero until the pedals have been seen at rest) ->
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import threading
 import time
 from typing import Callable
 
+from wavedrive.common.stats import write_summary
 from wavedrive.common import bus as bus_mod
 from wavedrive.common import config, keys, sdnotify, wire
 from wavedrive.common.clocksync import ClockSync
@@ -414,12 +414,7 @@ def main(cfg: config.Config, *, duration_s: float = 0.0, summary_path: str | Non
         summ = node.summary()
         if display is not None:
             summ["display_flips"] = display.flips
-        text = json.dumps(summ)
-        if summary_path == "-":
-            print(text, flush=True)
-        else:
-            with open(summary_path, "w") as f:
-                f.write(text)
+        write_summary(summary_path, summ)
     return 0
 
 

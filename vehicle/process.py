@@ -22,7 +22,6 @@ in `main` (deploy), the ``[network]`` publish/subscribe prefixes (netem).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import secrets
 import sys
@@ -30,6 +29,7 @@ import threading
 import time
 from typing import Callable
 
+from wavedrive.common.stats import write_summary
 from wavedrive.common import bus as bus_mod
 from wavedrive.common import config, keys, sdnotify, wire
 from wavedrive.common.clocksync import ClockSync
@@ -561,12 +561,7 @@ def main(cfg: config.Config, *, duration_s: float = 0.0, summary_path: str | Non
                 enc.add(x)
             summ.update(enc.summary("camera_encode_ms"))
         if summary_path:
-            text = json.dumps(summ)
-            if summary_path == "-":
-                print(text, flush=True)
-            else:
-                with open(summary_path, "w") as f:
-                    f.write(text)
+            write_summary(summary_path, summ)
     return 0
 
 
