@@ -62,10 +62,14 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from math import atan2, cos, isfinite, pi, sqrt, tan
 
 from wavedrive.common.params import VehicleParams
 from wavedrive.common.scenario import Scenario
-from wavedrive.common.signals import Measurement, on_branch, wrap
+from wavedrive.common.signals import Measurement, on_branch
+
+#: 2π, as `wavedrive.common.signals.wrap` computes it
+_TWO_PI = 2.0 * math.pi
 
 
 @dataclass
@@ -143,31 +147,48 @@ class ScriptedDriver:
         self.delta = 0.0  # the wheel, at road-wheel scale
         n = max(0, int(round(self.g.reaction / dt)))
         self._seen: deque = deque(maxlen=n + 1)
+        self._delayed = n > 0  # the wave step keeps the views only with a reaction time
 
     def affine(self, t: float, view: Measurement | None, v_hint: float,
                phi: bool = False) -> tuple[tuple[float, float], tuple[float, float], float]:
         """The driver's law as x_i = a_i - K_i y_i for both channels, and the aim heading;
         ``phi``: channel 2 reports the yaw angle (else the yaw rate; module docstring)."""
-        g, L = self.g, self._L
-        a1 = self.Kv * self.sc.target_speed(t) + self.Ki * self.int_v
+        a1, a2, K2, alpha = self._law(self.sc.target_speed(t), view, v_hint, phi)
+        return (a1, a2), (self.Kv, K2), alpha
+
+    def _law(self, v_t: float, view: Measurement | None, v_hint: float,
+             phi: bool) -> tuple[float, float, float, float]:
+        """`affine` as (a_1, a_2, K_2, aim) (K_1 is always ``Kv``), given the target speed
+        ``v_t`` = target_speed(t), which the step reuses for the speed integrator.
+
+        Per-period code: the builtins min and max cost ~170 ns a call on Python 3.11, so
+        the clips below are written as comparisons (max(a, c) is ``c if a < c else a``,
+        the same value for every input, NaN and signed zeros included)."""
+        a1 = self.Kv * v_t + self.Ki * self.int_v
         if not self.steer or view is None:
-            return (a1, 0.0), (self.Kv, 0.0), 0.0
-        v = max(abs(v_hint), 0.5)
-        ell = max(v * g.T_p, g.preview_min or 3.0 * L)
+            return a1, 0.0, 0.0, 0.0
+        g, L = self.g, self._L
+        v = abs(v_hint)
+        if v < 0.5:  # max(|v_hint|, 0.5)
+            v = 0.5
+        ell = v * g.T_p
+        ell_min = g.preview_min or 3.0 * L
+        if ell < ell_min:  # max(v T_p, ell_min)
+            ell = ell_min
         Kp = 2.0 * L / ell
         track = self.sc.track
         if track is None:
-            Xa = view.X + ell * math.cos(view.psi)
+            Xa = view.X + ell * cos(view.psi)
             Ya = self.sc.target_y(Xa)
         else:  # a closed track: aim at its centreline ell further along from where the car is seen
             s = track.project(view.X, view.Y)[0]
             Xa, Ya = track.point(s + ell)
-        aim = math.atan2(Ya - view.Y, Xa - view.X)
+        aim = atan2(Ya - view.Y, Xa - view.X)
         # The driver judges where the car is going from the picture (its course,
         # the direction of travel), not from where its nose points: on a banked
         # road or in a cross-wind the car crabs.
-        course = view.psi + math.atan2(view.vy, max(view.vx, 0.1))
-        alpha = wrap(aim - course)
+        course = view.psi + atan2(view.vy, 0.1 if view.vx < 0.1 else view.vx)  # max(vx, 0.1)
+        alpha = (aim - course + pi) % _TWO_PI - pi  # wrap(aim - course), written out
         delta_ff = 0.0
         if g.ff_lead is not None:
             if track is None:
@@ -177,11 +198,13 @@ class ScriptedDriver:
                 alpha -= track.chord_angle(s, ell)
                 kappa = track.curvature(s + v * g.ff_lead)
             delta_ff = math.atan(L * kappa)
-        a2 = (delta_ff + Kp * alpha + g.ki_lat * self.int_a - self.delta) / g.tau_h
+        delta = self.delta
+        a2 = (delta_ff + Kp * alpha + g.ki_lat * self.int_a - delta) / g.tau_h
         if phi:
-            return (a1, a2 + self.Kphi * self.phi_s), (self.Kv, self.Kphi), alpha
-        r_w = v * math.tan(self.delta) / L
-        return (a1, a2 + self.Kr * r_w), (self.Kv, self.Kr), alpha
+            K2 = self.Kphi
+            return a1, a2 + K2 * self.phi_s, K2, alpha
+        K2 = self.Kr
+        return a1, a2 + K2 * (v * tan(delta) / L), K2, alpha  # K_r r_w, r_w = v tan δ_l / L
 
     #: m, the step of the finite differences on the target path (the planned path's grid is 0.5 m)
     PATH_DX = 1.0
@@ -202,22 +225,37 @@ class ScriptedDriver:
         self._seen.append((y, view))
         y, view = self._seen[0]
         p = self.p
-        (a1, a2), (K1, K2), aim = self.affine(t, view, y[0])
-        F = a1 - K1 * y[0]
+        v_t = self.sc.target_speed(t)
+        a1, a2, K2, aim = self._law(v_t, view, y[0], False)
+        F = a1 - self.Kv * y[0]
         F_sat = min(max(F, p.F_min), p.F_max)
         dd = min(max(a2 - K2 * y[1], -p.ddelta_max), p.ddelta_max) if K2 else 0.0
-        self._integrate(t, F == F_sat, y, aim, dd)
+        self._integrate(v_t, F == F_sat, y[0], aim, dd)
         return F_sat, dd
 
-    def _integrate(self, t: float, unsaturated: bool, y: tuple[float, float], aim: float, dd: float) -> None:
-        p, g = self.p, self.g
+    def _integrate(self, v_t: float, unsaturated: bool, v_seen: float, aim: float, dd: float) -> None:
+        """The speed and heading integrators and the wheel, after a period's commands:
+        ``v_t`` the target speed, ``v_seen`` the speed the driver read (comparisons for
+        min and max, as in `_law`)."""
+        dt = self.dt
         if unsaturated:
-            self.int_v += (self.sc.target_speed(t) - y[0]) * self.dt
+            self.int_v += (v_t - v_seen) * dt
         if self.steer:
-            ell = max(max(abs(y[0]), 0.5) * g.T_p, g.preview_min or 3.0 * self._L)
-            if abs(self.delta) < p.delta_max:
-                self.int_a += aim * self.dt * 2.0 * self._L / ell
-            self.delta = min(max(self.delta + dd * self.dt, -p.delta_max), p.delta_max)
+            g, L, delta_max = self.g, self._L, self.p.delta_max
+            v = abs(v_seen)
+            if v < 0.5:  # max(|v_seen|, 0.5)
+                v = 0.5
+            ell = v * g.T_p
+            ell_min = g.preview_min or 3.0 * L
+            if ell < ell_min:
+                ell = ell_min
+            delta = self.delta
+            if abs(delta) < delta_max:
+                self.int_a += aim * dt * 2.0 * L / ell
+            delta = delta + dd * dt  # clipped to ±delta_max
+            if delta < -delta_max:
+                delta = -delta_max
+            self.delta = delta_max if delta > delta_max else delta
 
     def step_wave(self, t: float, leader, w_l: tuple[float, float], view: Measurement | None,
                   v_hint: float) -> tuple[tuple[float, float], tuple[float, float], tuple[float, float]]:
@@ -227,22 +265,40 @@ class ScriptedDriver:
         Returns (x_l, u_l, y_l). ``v_hint`` is the driver's current speed estimate
         (it sets the preview distance).
         """
-        self._seen.append(view)
-        view = self._seen[0]
+        if self._delayed:  # a reaction time: the view of ``reaction`` ago (else this one)
+            self._seen.append(view)
+            view = self._seen[0]
         p = self.p
+        w1, w2 = w_l
         phi = leader.lateral_channel == "phi"
         if phi:
-            ref = self._phi_l if self._phi_l is not None else -math.sqrt(2.0 * leader.ch2.k) * w_l[1]
+            ref = self._phi_l if self._phi_l is not None else -math.sqrt(2.0 * leader.ch2.k) * w2
             self.phi_s = on_branch(view.psi, ref) if view is not None else ref
-        a, K, aim = self.affine(t, view, v_hint, phi)
-        F, dd = leader.commands(a, K, w_l)
-        F_sat = min(max(F, p.F_min), p.F_max)
-        dd = min(max(dd, -p.ddelta_max), p.ddelta_max) if K[1] else 0.0
-        u_l, y_l = leader.step((F_sat, dd), w_l)
-        if phi and math.isfinite(y_l[1]):
+        v_t = self.sc.target_speed(t)
+        a1, a2, K2, aim = self._law(v_t, view, v_hint, phi)
+        # The leader's commands (`OperatorCore.commands`: `wavedrive.common.wave.affine_command`
+        # on each channel, written out), then the pedal and steering-rate limits.
+        Kv, k = self.Kv, leader.ch1.k
+        F = (a1 + Kv * sqrt(2.0 * k) * w1) / (1.0 + Kv * k)
+        F_sat = p.F_min if F < p.F_min else F
+        if F_sat > p.F_max:
+            F_sat = p.F_max
+        if K2:
+            k = leader.ch2.k
+            dd = (a2 + K2 * sqrt(2.0 * k) * w2) / (1.0 + K2 * k)
+            ddmax = p.ddelta_max
+            if dd < -ddmax:
+                dd = -ddmax
+            if dd > ddmax:
+                dd = ddmax
+        else:
+            dd = 0.0
+        x_l = (F_sat, dd)
+        u_l, y_l = leader.step(x_l, w_l)
+        if phi and isfinite(y_l[1]):
             self._phi_l = y_l[1]
-        self._integrate(t, F == F_sat, y_l, aim, dd)  # the integrators see what the driver saw
-        return (F_sat, dd), u_l, y_l
+        self._integrate(v_t, F == F_sat, y_l[0], aim, dd)  # the integrators see what the driver saw
+        return x_l, u_l, y_l
 
 
 def base_gains(scenario: Scenario, controller: str | None = None) -> DriverGains:
