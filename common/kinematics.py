@@ -12,15 +12,16 @@ of gravity::
 
 Speed and steering are advanced first (explicit, with the caps), the pose by
 the midpoint rule with the speed and steering at mid-step. δ_cap(v) is
-`wavedrive.common.params.friction_steer_cap`. Units: m, rad, m/s, N, s.
+`wavedrive.common.params.friction_steer_cap` (written out in `step`). Units: m, rad, m/s, N, s.
 """
 
 from __future__ import annotations
 
 import math
+from math import atan, cos, sin, tan
 from typing import NamedTuple
 
-from wavedrive.common.params import VehicleParams, friction_steer_cap
+from wavedrive.common.params import G, VehicleParams
 
 #: Share of the brakes' force assumed when the speed cap drops below v (decel = BRAKE_SHARE |F_min| / m).
 BRAKE_SHARE = 0.8
@@ -36,6 +37,9 @@ class KinStep(NamedTuple):
     delta: float  # rad, front-wheel steering angle
     capped_v: bool  # the speed cap held v
     capped_delta: bool  # the friction cap held δ
+
+
+_tuple_new = tuple.__new__
 
 
 def step(p: VehicleParams, X: float, Y: float, psi: float, v0: float, d0: float, F: float, ddelta: float, dt: float,
@@ -59,7 +63,15 @@ def step(p: VehicleParams, X: float, Y: float, psi: float, v0: float, d0: float,
     if v1 < 0.0:
         v1 = 0.0
     d1 = d0 + dd * dt
-    lim = friction_steer_cap(p, v1, friction_use)
+    L = p.L
+    # The friction cap δ_cap(v1): `friction_steer_cap` written out (one Python call and the
+    # builtin min fewer a period; min(a, b) is b only when b < a).
+    v2 = v1 * v1
+    lim = p.delta_max
+    if v2 > 0.0:  # else at rest (or a speed whose square underflows): the steering limit
+        lim_mu = atan(friction_use * p.mu * G * L / v2)
+        if lim_mu < lim:
+            lim = lim_mu
     capped_delta = False
     if d1 > lim or d1 < -lim:
         capped_delta = True
@@ -67,14 +79,15 @@ def step(p: VehicleParams, X: float, Y: float, psi: float, v0: float, d0: float,
         d1 = math.copysign(mag, d1)
     # Midpoint integration of the pose with the speed and steering at mid-step.
     vm, dm = 0.5 * (v0 + v1), 0.5 * (d0 + d1)
-    L = p.L
-    beta = math.atan(p.lr / L * math.tan(dm))
-    r = vm * math.cos(beta) * math.tan(dm) / L
+    tan_dm = tan(dm)
+    beta = atan(p.lr / L * tan_dm)
+    r = vm * cos(beta) * tan_dm / L
     psim = psi + 0.5 * r * dt
-    X += vm * math.cos(psim + beta) * dt
-    Y += vm * math.sin(psim + beta) * dt
+    X += vm * cos(psim + beta) * dt
+    Y += vm * sin(psim + beta) * dt
     psi += r * dt
-    return KinStep(X, Y, psi, v1, d1, capped_v, capped_delta)
+    # KinStep(...) without the Python-level __new__ a NamedTuple has (the same tuple)
+    return _tuple_new(KinStep, (X, Y, psi, v1, d1, capped_v, capped_delta))
 
 
 def slip(p: VehicleParams, delta: float) -> float:
