@@ -23,6 +23,7 @@ import secrets
 import sys
 import threading
 import time
+from math import isfinite
 from typing import Callable
 
 from wavedrive.common.runtime import bus as bus_mod
@@ -38,6 +39,9 @@ RTT_SAMPLES_FOR_DRIVER = 25
 
 #: Read once: an enum member looked up on its class is a descriptor call (slow on Python 3.11).
 _ARMED = wire.Mode.ARMED
+#: Read once for the per-period code (a module global instead of a global and an attribute).
+_ForwardWave = wire.ForwardWave
+_FWD = keys.FWD
 
 class OperatorNode:
     """One operator station: `tick(now_ns)` once per period, `on_frame` for camera frames."""
@@ -76,6 +80,7 @@ class OperatorNode:
         self.fwd_suppressed = 0
         self.keys = cfg.keys()
         self._k_fwd, self._k_input = self.keys.pub(keys.FWD), self.keys.pub(keys.INPUT)
+        self._publish = bus.publish  # the bound method, once (the bus is the node's for its life)
         self.rejects = wire.RejectCounter()
         self._lock = threading.Lock()
         self.telemetry = telemetry
@@ -218,8 +223,10 @@ class OperatorNode:
         reading, x_l, u_l, y_l = self.lead(t, dt)
         self.reading = reading
         self.last_x_l = x_l
-        self.y_l = (float(y_l[0]), float(y_l[1])) if math.isfinite(y_l[0]) and math.isfinite(y_l[1]) else self.y_l
-        if not (math.isfinite(u_l[0]) and math.isfinite(u_l[1])):
+        y1, y2 = y_l
+        if isfinite(y1) and isfinite(y2):  # else keep the last finite decode
+            self.y_l = (float(y1), float(y2))
+        if not (isfinite(u_l[0]) and isfinite(u_l[1])):
             u_l = (0.0, 0.0)
         lb = self.last_back
         two_way = lb is not None and lb[0].echo_seq >= 0
@@ -258,8 +265,8 @@ class OperatorNode:
             m = st[0].mode
             if m is not self._state_mode:  # the newest state's mode overrides (read .value only on a change)
                 self._state_mode, self.mode = m, m.value
-            if m is _ARMED:
-                self.armed_seen = True
+                if m is _ARMED:  # (armed_seen is never cleared: setting it on the change is enough)
+                    self.armed_seen = True
 
     def start_drive(self, now_ns: int) -> None:
         """Start the drive clock now (a scripted driver's t = 0). The live operator starts it
@@ -277,12 +284,14 @@ class OperatorNode:
             u_l, y_l = self.core.step(x_l, self.w_l)
             return reading, x_l, u_l, y_l
         if self.device.leads and not self.core.direct:
-            if self.delay_fwd.values and self.delay_back.values and len(self._rtt_seen) < RTT_SAMPLES_FOR_DRIVER:
+            if len(self._rtt_seen) < RTT_SAMPLES_FOR_DRIVER and self.delay_fwd.values and self.delay_back.values:
                 self._rtt_seen.append((self.delay_fwd.values[-1] + self.delay_back.values[-1]) / 1000.0)
                 if len(self._rtt_seen) == RTT_SAMPLES_FOR_DRIVER:  # the median of the first half second
                     self.device.set_rtt(sorted(self._rtt_seen)[RTT_SAMPLES_FOR_DRIVER // 2])
             reading, u_l, y_l = self.device.lead(t, self.core, self.w_l, self.view(), self.y_l[0])
-            return reading, reading.x_l, u_l, y_l
+            # reading.x_l, the property written out (one Python call fewer a period)
+            x_l = (reading.F_l, reading.ddelta_l) if reading.ready and reading.connected else (0.0, 0.0)
+            return reading, x_l, u_l, y_l
         reading = self.device.read(t, dt, self.y_l, self.view())
         if self.window_keys is not None:  # Enter and Space work in the window whatever the device
             import pygame
@@ -296,15 +305,23 @@ class OperatorNode:
     def send_forward(self, reading, u_l) -> None:
         lb = self.last_back
         wheel = reading.delta_w if reading.ready and reading.connected else 0.0
-        wheel = min(max(float(wheel), -4.0), 4.0) if math.isfinite(wheel) else None  # None: not sent
-        msg = wire.ForwardWave(
+        if isfinite(wheel):  # clipped to the message's ±4 rad (comparisons: see _c)
+            wheel = float(wheel)
+            wheel = -4.0 if wheel < -4.0 else (4.0 if wheel > 4.0 else wheel)
+        else:
+            wheel = None  # not sent
+        if lb is None:
+            echo_seq, echo_t_send_ns, echo_t_recv_ns = -1, 0, 0
+        else:
+            back, echo_t_recv_ns = lb
+            echo_seq, echo_t_send_ns = back.seq, back.t_send_ns
+        msg = _ForwardWave(
             seq=self.seq, t_send_ns=self.clock(), u=(float(u_l[0]), float(u_l[1])),
-            echo_seq=lb[0].seq if lb else -1, echo_t_send_ns=lb[0].t_send_ns if lb else 0,
-            echo_t_recv_ns=lb[1] if lb else 0,
+            echo_seq=echo_seq, echo_t_send_ns=echo_t_send_ns, echo_t_recv_ns=echo_t_recv_ns,
             energy=self.core.energy_report(), wheel=wheel, link=self.link_spec, session=self.session,
         )
-        payload = msg if self.sealer is None else self._seal(keys.FWD, wire.encode(msg), msg.t_send_ns)
-        self.bus.publish(self._k_fwd, payload, keys.FWD)
+        payload = msg if self.sealer is None else self._seal(_FWD, wire.encode(msg), msg.t_send_ns)
+        self._publish(self._k_fwd, payload, _FWD)
         if self.predictive is not None:
             self.predictive.record(msg.t_send_ns, msg.u[0], msg.u[1], wheel)
         self.seq += 1
@@ -612,12 +629,20 @@ def _predictor_params(cfg: config.Config):
 
 def _last_ms(samples: Samples) -> float:
     """The newest delay estimate [ms] for telemetry (-1: none yet)."""
-    v = samples.values[-1] if samples.values else -1.0
-    return max(-1.0, _c(v, 1e9))
+    v = _c(samples.values[-1], 1e9) if samples.values else -1.0
+    return v if v > -1.0 else -1.0  # max(-1.0, v)
 
 
 def _c(x: float, lim: float) -> float:
-    return float(min(max(x, -lim), lim)) if math.isfinite(x) else 0.0
+    """``x`` clipped to ±``lim`` as a float (0.0 if not finite). The clip is written as
+    comparisons, min(max(x, -lim), lim) without the builtins (~170 ns a call each on
+    Python 3.11; telemetry runs this about a dozen times every fifth period): the same value for every
+    input (max(a, b) is b only when b > a, min(a, b) b only when b < a)."""
+    if not isfinite(x):
+        return 0.0
+    if x < -lim:
+        x = -lim
+    return float(lim if x > lim else x)
 
 
 # --- the shell ---------------------------------------------------------------------
