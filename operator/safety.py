@@ -71,8 +71,9 @@ class OperatorSafety:
         newest vehicle state's arm count (None: no state heard yet)."""
         heard = two_way if heard is None else heard
         d = Decision()
-        if vehicle_mode == _ARMED or (self._last_auto is not None and arms is not None and arms > self._arms0):
-            self._was_armed = True
+        if not self._was_armed and (vehicle_mode == _ARMED or (self._last_auto is not None and arms is not None
+                                                               and arms > self._arms0)):
+            self._was_armed = True  # (never cleared)
         if not reading.connected:
             d.send_fwd = False
             if not self.device_lost:
@@ -84,9 +85,9 @@ class OperatorSafety:
             return d
         if reading.estop and not self._estop_prev:
             d.requests.append((Mode.STOPPED, "operator e-stop", False))
-        at_rest = self.pedals_at_rest(reading)
+        # The pedals' rest is read only where a decision needs it (not in a plain driving period).
         if reading.arm and not self._arm_prev:
-            if not at_rest:
+            if not self.pedals_at_rest(reading):
                 self.last_refusal = "release both pedals to arm"
                 self._arm_pending_since = None
             elif not two_way:
@@ -99,7 +100,7 @@ class OperatorSafety:
             if now_ns - self._arm_pending_since > self.pending_ns:
                 self._arm_pending_since = None
                 self.last_refusal = "link not up both ways: press arm again"
-            elif not at_rest:
+            elif not self.pedals_at_rest(reading):
                 self._arm_pending_since = None
                 self.last_refusal = "release both pedals to arm"
             elif two_way:
@@ -107,7 +108,7 @@ class OperatorSafety:
                 self.last_refusal = ""
                 d.requests.append((Mode.ARMED, "operator arm", True))
         self._estop_prev, self._arm_prev = bool(reading.estop), bool(reading.arm)
-        if (self.auto_arm and not self._was_armed and heard and at_rest
+        if (self.auto_arm and not self._was_armed and heard and self.pedals_at_rest(reading)
                 and (self._last_auto is None or now_ns - self._last_auto >= self.retry_ns)):
             if self._last_auto is None:
                 self._arms0 = arms or 0
