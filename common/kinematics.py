@@ -63,7 +63,7 @@ def step(p: VehicleParams, X: float, Y: float, psi: float, v0: float, d0: float,
     if v1 < 0.0:
         v1 = 0.0
     d1 = d0 + dd * dt
-    L = p.L
+    L = p.lf + p.lr  # p.L, the property written out (a Python call fewer)
     # The friction cap δ_cap(v1): `friction_steer_cap` written out (one Python call and the
     # builtin min fewer a period; min(a, b) is b only when b < a).
     v2 = v1 * v1
