@@ -272,7 +272,7 @@ class ScriptedDriver:
         w1, w2 = w_l
         phi = leader.lateral_channel == "phi"
         if phi:
-            ref = self._phi_l if self._phi_l is not None else -math.sqrt(2.0 * leader.ch2.k) * w2
+            ref = self._phi_l if self._phi_l is not None else -sqrt(2.0 * leader.ch2.k) * w2
             self.phi_s = on_branch(view.psi, ref) if view is not None else ref
         v_t = self.sc.target_speed(t)
         a1, a2, K2, aim = self._law(v_t, view, v_hint, phi)
