@@ -164,8 +164,18 @@ class Plant:
         p = self.p
         F = cmd.F if math.isfinite(cmd.F) else 0.0
         d = cmd.delta if math.isfinite(cmd.delta) else 0.0
-        F = min(max(F, p.F_min), p.F_max)
-        d = min(max(d, -p.delta_max), p.delta_max)
+        # min(max(F, F_min), F_max) and the same for d, as comparisons (the same values): the
+        # builtins cost ~250 ns a call on Python 3.11, and this runs twice a simulated period
+        lo, hi = p.F_min, p.F_max
+        if lo > F:
+            F = lo
+        if hi < F:
+            F = hi
+        hi = p.delta_max
+        if -hi > d:
+            d = -hi
+        if hi < d:
+            d = hi
         return F, d
 
     def held_by_brakes(self, F: float) -> bool:

@@ -130,12 +130,13 @@ class SimBackend:
         self._t = now
         if dt <= 0:
             return
-        dt = min(dt, self.max_gap_s)
+        if dt > self.max_gap_s:  # min(dt, max_gap_s) and min(dt, 0.02) below as comparisons (the builtin
+            dt = self.max_gap_s  # costs ~250 ns a call on Python 3.11; this runs every simulated period)
         if self.sensors is not None:
             self._advance_sensed(dt)
             return
         while dt > 1e-9:
-            h = min(dt, 0.02)
+            h = 0.02 if dt > 0.02 else dt
             self.plant.step(self._cmd, self.env, h)
             dt -= h
 

@@ -409,11 +409,16 @@ class VehicleNode:
         e1, de1, e_lat, _, e_yaw, _ = step.errors or tracking_errors(step.ref, meas)
         e_v = de1
         if self.mode.armed and e_lat - e_lat == 0.0 and e_v - e_v == 0.0:  # finite
-            self.max_e_lat = max(self.max_e_lat, abs(e_lat))
-            self.max_e_v = max(self.max_e_v, abs(e_v))
+            # the run's worst: max(worst, |e|) as a comparison (the builtin costs ~250 ns a call on 3.11)
+            if (a := abs(e_lat)) > self.max_e_lat:
+                self.max_e_lat = a
+            if (a := abs(e_v)) > self.max_e_v:
+                self.max_e_v = a
             if self.scenario is not None and t_sc is not None:
-                self.max_path_err = max(self.max_path_err, abs(meas.Y - self.scenario.target_y(meas.X)))
-                self.max_target_speed_err = max(self.max_target_speed_err, abs(meas.vx - self.scenario.target_speed(t_sc)))
+                if (a := abs(meas.Y - self.scenario.target_y(meas.X))) > self.max_path_err:
+                    self.max_path_err = a
+                if (a := abs(meas.vx - self.scenario.target_speed(t_sc))) > self.max_target_speed_err:
+                    self.max_target_speed_err = a
         self.pose = (meas.X, meas.Y, meas.psi)
         return e_lat, e_v, e_yaw
 
@@ -438,26 +443,32 @@ class VehicleNode:
 
     def publish_state(self, now_ns: int, meas: Measurement, step, applied: Command, e, ctrl_us: float,
                       age: int | None, t_sc: float | None) -> None:
-        ref, x_f = step.ref, step.x_f
-        e_lat, e_v, e_yaw = e
+        ref, x_f, cmd = step.ref, step.x_f, step.cmd
+        # Telemetry must encode: a non-finite or huge diagnostic becomes 0 (the command path has
+        # its own check; this is only what is shown). One comprehension: one call where eleven
+        # would cost a tenth of a simulated period's Python calls.
+        F_cmd, delta_cmd, F_app, delta_app, v_ref, x_ref, y_ref, e_lat, e_v, e_yaw, v_lim = [
+            float(x) if -1e6 < x < 1e6 else 0.0  # NaN compares false
+            for x in (cmd.F, cmd.delta, applied.F, applied.delta, ref.v_xd, ref.X_d, ref.Y_d, *e, self.v_limit)]
         # The dashboard's extra fields: desired yaw, the decoded x_f, the follower's energy out
-        # and power x_f . y_f (equ:wvdecode), the forward delay estimate.
+        # and power x_f . y_f (equ:wvdecode), the forward delay estimate; `_bounded` of each.
+        yaw_ref, F_f, ddelta_f, E_out, P_out, delay_fwd = [
+            float(x) if -lim <= x <= lim else (0.0 if x - x != 0.0 else (lim if x > 0.0 else -lim))
+            for x, lim in ((ref.psi_d, 1e4), (x_f[0], 1e6), (x_f[1], 1e3), (self.core.energy_out(), 1e12),
+                           (x_f[0] * step.y_f[0] + x_f[1] * step.y_f[1], 1e9), (self.last_delay_fwd_ms, 1e9))]
         st = wire.VehicleState(
             seq=self.seq_state, t_send_ns=self.clock(), t=(now_ns - self.t0) / 1e9,
             x=meas.X, y=meas.Y, yaw=meas.psi, v=meas.vx, yaw_rate=meas.r, vy=meas.vy,
-            F_cmd=_clean(step.cmd.F), delta_cmd=_clean(step.cmd.delta),
-            F_applied=_clean(applied.F), delta_applied=_clean(applied.delta),
-            v_ref=_clean(ref.v_xd), x_ref=_clean(ref.X_d), y_ref=_clean(ref.Y_d),
-            e_lat=_clean(e_lat), e_v=_clean(e_v), e_yaw=_clean(e_yaw),
-            controller_us=min(ctrl_us, 1e9), mode=self.mode.mode,
+            F_cmd=F_cmd, delta_cmd=delta_cmd, F_applied=F_app, delta_applied=delta_app,
+            v_ref=v_ref, x_ref=x_ref, y_ref=y_ref, e_lat=e_lat, e_v=e_v, e_yaw=e_yaw,
+            controller_us=1e9 if ctrl_us > 1e9 else ctrl_us, mode=self.mode.mode,  # min(ctrl_us, 1e9)
             # A wave that arrived after this period's clock reading has age < 0: it is fresh.
-            link_age_ms=-1.0 if age is None else min(max(age, 0) / 1e6, 1e9),
+            link_age_ms=-1.0 if age is None else (0.0 if age < 0 else (1e9 if (a := age / 1e6) > 1e9 else a)),
             t_scenario=-1.0 if t_sc is None else t_sc,
-            yaw_ref=_bounded(ref.psi_d, 1e4), F_f=_bounded(x_f[0], 1e6), ddelta_f=_bounded(x_f[1], 1e3),
-            E_out=_bounded(self.core.energy_out(), 1e12), P_out=_bounded(x_f[0] * step.y_f[0] + x_f[1] * step.y_f[1], 1e9),
-            delay_fwd_ms=max(-1.0, _bounded(self.last_delay_fwd_ms, 1e9)),
+            yaw_ref=yaw_ref, F_f=F_f, ddelta_f=ddelta_f, E_out=E_out, P_out=P_out,
+            delay_fwd_ms=-1.0 if delay_fwd < -1.0 else delay_fwd,  # max(-1.0, delay_fwd)
             session=self.session,
-            v_limit=_clean(self.v_limit) if self.limit is not None else 0.0,
+            v_limit=v_lim if self.limit is not None else 0.0,
             rtt_ms=self._rtt_ns(now_ns) / 1e6 if self.rtt.measured() else -1.0,
             overruns_held=self.overruns if self.hold_on_overrun else 0, arms=self.arms,
         )
@@ -622,12 +633,6 @@ def _bounded(x: float, lim: float) -> float:
     if -lim <= x <= lim:
         return float(x)
     return 0.0 if x - x != 0.0 else (lim if x > 0.0 else -lim)
-
-
-def _clean(x: float) -> float:
-    """Telemetry must encode: a non-finite diagnostic becomes 0 (the command
-    path has its own check; this is only what is shown)."""
-    return float(x) if -1e6 < x < 1e6 else 0.0  # NaN compares false
 
 
 # --- the shell -------------------------------------------------------------------
