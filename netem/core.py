@@ -71,7 +71,7 @@ from wavedrive.common.delay import (
     UniformDelay,
     parse_delay,
 )
-from wavedrive.common.loss import LossModel, LossSpecError, parse_loss
+from wavedrive.common.loss import LossModel, LossSpecError, NoLoss, parse_loss
 from wavedrive.common.runtime import keys as keys_mod
 from wavedrive.netem.bottleneck import (
     Bottleneck,
@@ -402,7 +402,8 @@ class Scheduler:
         kseq = key_seq.get(key, 0)
         key_seq[key] = kseq + 1
         drawn = pol.last_drawn_ns = pol.draw_ns()
-        if pol.loss.lost(pol.loss_rng):
+        loss = pol.loss
+        if type(loss) is not NoLoss and loss.lost(pol.loss_rng):  # NoLoss draws nothing: its call is skipped
             c.lost += 1
             c.lost_by_policy[name] = c.lost_by_policy.get(name, 0) + 1
             return None
