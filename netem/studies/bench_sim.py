@@ -118,12 +118,16 @@ WORK_CASES = {"longitudinal60": ("longitudinal", False), "lateral60_metrics": ("
 
 
 def interpreter_work(first: int = 200, periods: int = 200) -> dict[str, dict[str, float]]:
-    """Python calls and bytecodes a period, periods ``first`` .. ``first + periods`` of each of
+    """Python calls, bytecodes and calls of C functions a period, periods ``first`` .. ``first + periods`` of each of
     `WORK_CASES` (60 km/h, run long enough). A trace function (``sys.settrace``, opcode events)
     is set by `simulate`'s observer after period ``first - 1`` and cleared after the last one
     counted, so the counts are the nodes', the link's and the recorder's work alone. They do not
     depend on the machine or its load: two versions of the code compare where timings cannot
-    (C code counts as the call that runs it; the time per bytecode varies). The garbage
+    (C code counts as the call that runs it; the time per bytecode varies). Calls of C functions
+    from Python (a profile function's ``c_call`` events: builtins, methods of built-in types, numpy
+    and numba entry points) are counted beside them, and the builtins ``min`` and ``max`` apart:
+    on Python 3.11 one of those costs ~250 ns (``python -m timeit -s "a=1.5; b=2.5" "max(a, b)"``;
+    ``b if b > a else a``, the same value, ~25 ns). The garbage
     collector is off meanwhile: a collection would run the finalizers of whatever the process
     left behind, at an allocation count that depends on its history."""
     import gc
@@ -144,7 +148,7 @@ def _count_work(first: int, periods: int) -> dict[str, dict[str, float]]:
 
     out = {}
     for name, (kind, record) in WORK_CASES.items():
-        n = {"calls": 0, "bytecodes": 0, "seen": 0}
+        n = {"calls": 0, "bytecodes": 0, "c_calls": 0, "minmax": 0, "seen": 0}
 
         def opcodes(frame, event, arg, n=n):
             if event == "opcode":
@@ -156,19 +160,29 @@ def _count_work(first: int, periods: int) -> dict[str, dict[str, float]]:
             frame.f_trace_opcodes = True
             return opcodes
 
+        def c_calls(frame, event, arg, n=n, minmax=(min, max)):
+            if event == "c_call":
+                n["c_calls"] += 1
+                if arg in minmax:
+                    n["minmax"] += 1
+
         def observer(world, n=n):
             n["seen"] += 1  # periods run
             if n["seen"] == first:
                 sys.settrace(calls)
+                sys.setprofile(c_calls)
             elif n["seen"] == first + periods:
                 sys.settrace(None)
+                sys.setprofile(None)
 
         sc = getattr(S, kind)(60.0, duration=(first + periods + 10) * 0.02)
         try:
             simulate(sc, record=record, observer=observer)
         finally:
             sys.settrace(None)
+            sys.setprofile(None)
         out[name] = {"python_calls_per_period": n["calls"] / periods, "bytecodes_per_period": n["bytecodes"] / periods,
+                     "c_calls_per_period": n["c_calls"] / periods, "min_max_calls_per_period": n["minmax"] / periods,
                      "periods": periods}
     return out
 
@@ -474,8 +488,9 @@ def run(args: argparse.Namespace) -> int:
                 print(f"  {comp:<28} {row['us']:7.2f} us  {100 * row['share']:5.1f} %")
         print(f"trace recording (record=True) adds {res['profile']['recording_us_per_period']:.1f} us per period")
     for case, w in res.get("interpreter_work", {}).items():
-        print(f"interpreter work, {case}: {w['python_calls_per_period']:.1f} Python calls and "
-              f"{w['bytecodes_per_period']:.0f} bytecodes a period ({w['periods']} periods)")
+        print(f"interpreter work, {case}: {w['python_calls_per_period']:.1f} Python calls, "
+              f"{w['bytecodes_per_period']:.0f} bytecodes and {w['c_calls_per_period']:.1f} calls of C functions "
+              f"({w['min_max_calls_per_period']:.1f} of them the builtins min and max) a period ({w['periods']} periods)")
     if "predictive_cost" in res:
         for d, c in res["predictive_cost"].items():
             print(f"predictive display, lane change at {d} each way: {c['off_us']:.1f} us CPU a period off, {c['on_us']:.1f} us on "
