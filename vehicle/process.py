@@ -444,31 +444,41 @@ class VehicleNode:
     def publish_state(self, now_ns: int, meas: Measurement, step, applied: Command, e, ctrl_us: float,
                       age: int | None, t_sc: float | None) -> None:
         ref, x_f, cmd = step.ref, step.x_f, step.cmd
-        # Telemetry must encode: a non-finite or huge diagnostic becomes 0 (the command path has
-        # its own check; this is only what is shown). One comprehension: one call where eleven
-        # would cost a tenth of a simulated period's Python calls.
-        F_cmd, delta_cmd, F_app, delta_app, v_ref, x_ref, y_ref, e_lat, e_v, e_yaw, v_lim = [
-            float(x) if -1e6 < x < 1e6 else 0.0  # NaN compares false
-            for x in (cmd.F, cmd.delta, applied.F, applied.delta, ref.v_xd, ref.X_d, ref.Y_d, *e, self.v_limit)]
-        # The dashboard's extra fields: desired yaw, the decoded x_f, the follower's energy out
-        # and power x_f . y_f (equ:wvdecode), the forward delay estimate; `_bounded` of each.
-        yaw_ref, F_f, ddelta_f, E_out, P_out, delay_fwd = [
-            float(x) if -lim <= x <= lim else (0.0 if x - x != 0.0 else (lim if x > 0.0 else -lim))
-            for x, lim in ((ref.psi_d, 1e4), (x_f[0], 1e6), (x_f[1], 1e3), (self.core.energy_out(), 1e12),
-                           (x_f[0] * step.y_f[0] + x_f[1] * step.y_f[1], 1e9), (self.last_delay_fwd_ms, 1e9))]
+        # Telemetry must encode: ``float(x) if -1e6 < x < 1e6 else 0.0`` ("clean": a non-finite or
+        # huge diagnostic becomes 0, NaN compares false; the command path has its own check, this is
+        # only what is shown), and ``bounded(x, lim)``: clamped into the wire's bound, 0 if not
+        # finite (`_bounded`). Both written out field by field: a helper's call a field would cost
+        # a tenth of a simulated period's Python calls, a comprehension twice the bytecodes.
+        lim = 1e9
         st = wire.VehicleState(
             seq=self.seq_state, t_send_ns=self.clock(), t=(now_ns - self.t0) / 1e9,
             x=meas.X, y=meas.Y, yaw=meas.psi, v=meas.vx, yaw_rate=meas.r, vy=meas.vy,
-            F_cmd=F_cmd, delta_cmd=delta_cmd, F_applied=F_app, delta_applied=delta_app,
-            v_ref=v_ref, x_ref=x_ref, y_ref=y_ref, e_lat=e_lat, e_v=e_v, e_yaw=e_yaw,
-            controller_us=1e9 if ctrl_us > 1e9 else ctrl_us, mode=self.mode.mode,  # min(ctrl_us, 1e9)
+            F_cmd=float(x) if -1e6 < (x := cmd.F) < 1e6 else 0.0,  # clean
+            delta_cmd=float(x) if -1e6 < (x := cmd.delta) < 1e6 else 0.0,
+            F_applied=float(x) if -1e6 < (x := applied.F) < 1e6 else 0.0,
+            delta_applied=float(x) if -1e6 < (x := applied.delta) < 1e6 else 0.0,
+            v_ref=float(x) if -1e6 < (x := ref.v_xd) < 1e6 else 0.0,
+            x_ref=float(x) if -1e6 < (x := ref.X_d) < 1e6 else 0.0,
+            y_ref=float(x) if -1e6 < (x := ref.Y_d) < 1e6 else 0.0,
+            e_lat=float(x) if -1e6 < (x := e[0]) < 1e6 else 0.0,
+            e_v=float(x) if -1e6 < (x := e[1]) < 1e6 else 0.0,
+            e_yaw=float(x) if -1e6 < (x := e[2]) < 1e6 else 0.0,
+            controller_us=lim if ctrl_us > lim else ctrl_us, mode=self.mode.mode,  # min(ctrl_us, 1e9)
             # A wave that arrived after this period's clock reading has age < 0: it is fresh.
-            link_age_ms=-1.0 if age is None else (0.0 if age < 0 else (1e9 if (a := age / 1e6) > 1e9 else a)),
+            link_age_ms=-1.0 if age is None else (0.0 if age < 0 else (lim if (x := age / 1e6) > lim else x)),
             t_scenario=-1.0 if t_sc is None else t_sc,
-            yaw_ref=yaw_ref, F_f=F_f, ddelta_f=ddelta_f, E_out=E_out, P_out=P_out,
-            delay_fwd_ms=-1.0 if delay_fwd < -1.0 else delay_fwd,  # max(-1.0, delay_fwd)
+            # The dashboard's extra fields: desired yaw, the decoded x_f, the follower's energy out
+            # and power x_f . y_f (equ:wvdecode), the forward delay estimate (bounded).
+            yaw_ref=float(x) if -1e4 <= (x := ref.psi_d) <= 1e4 else _bounded(x, 1e4),
+            F_f=float(x) if -1e6 <= (x := x_f[0]) <= 1e6 else _bounded(x, 1e6),
+            ddelta_f=float(x) if -1e3 <= (x := x_f[1]) <= 1e3 else _bounded(x, 1e3),
+            E_out=float(x) if -1e12 <= (x := self.core.energy_out()) <= 1e12 else _bounded(x, 1e12),
+            P_out=float(x) if -lim <= (x := x_f[0] * step.y_f[0] + x_f[1] * step.y_f[1]) <= lim else _bounded(x, lim),
+            # max(-1.0, bounded(delay, 1e9))
+            delay_fwd_ms=(-1.0 if x < -1.0 else float(x)) if -lim <= (x := self.last_delay_fwd_ms) <= lim else
+            max(-1.0, _bounded(x, lim)),
             session=self.session,
-            v_limit=v_lim if self.limit is not None else 0.0,
+            v_limit=(float(x) if -1e6 < (x := self.v_limit) < 1e6 else 0.0) if self.limit is not None else 0.0,
             rtt_ms=self._rtt_ns(now_ns) / 1e6 if self.rtt.measured() else -1.0,
             overruns_held=self.overruns if self.hold_on_overrun else 0, arms=self.arms,
         )
