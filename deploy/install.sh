@@ -180,8 +180,15 @@ else
     say "package wavedrive: installing from $SRC"
     PIP_ARGS=(--disable-pip-version-check --no-input --quiet)
     # A non-editable install: the services do not depend on this checkout staying put.
-    # pip builds in a copy, so the checkout is never written to.
-    run "$PREFIX$VENV/bin/python" -m pip install "${PIP_ARGS[@]}" "$SRC"
+    # pip (21.3 and newer) builds in the source tree, leaving build/ and wavedrive.egg-info/
+    # there (root's, under sudo): it builds from a copy of the files that make the package
+    # (those source_hash reads, and the README the metadata names), so the checkout is never
+    # written to.
+    BUILD_SRC="$(mktemp -d)"
+    trap 'rm -rf "$BUILD_SRC"' EXIT
+    (cd "$SRC" && cp -R pyproject.toml README.md common vehicle operator netem "$BUILD_SRC"/)
+    find "$BUILD_SRC" -name __pycache__ -prune -exec rm -rf {} +
+    run "$PREFIX$VENV/bin/python" -m pip install "${PIP_ARGS[@]}" "$BUILD_SRC"
     if [ "$DRY_RUN" = 0 ]; then echo "$HASH" > "$STAMP"; fi
 fi
 

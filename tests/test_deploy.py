@@ -169,13 +169,29 @@ def manifest(root: pathlib.Path) -> dict[str, tuple[int, str]]:
     return out
 
 
+def checkout_marks() -> dict[str, int | None]:
+    """What an in-tree build writes into the checkout (pip 21.3 and newer): build/ and the
+    egg-info, each with its newest modification time (None: absent)."""
+    out = {}
+    for name in ("build", "wavedrive.egg-info"):
+        p = ROOT / name
+        out[name] = max((q.stat().st_mtime_ns for q in [p, *p.rglob("*")]), default=None) if p.exists() else None
+    return out
+
+
+#: checkout_marks() before and after the staged installs
+_MARKS: dict[str, dict] = {}
+
+
 @pytest.fixture(scope="module")
 def staged(tmp_path_factory) -> pathlib.Path:
     """install.sh --role lab --user alice, then --role router, into one temporary root."""
     root = tmp_path_factory.mktemp("root")
     common = ["--prefix", str(root), "--python", PYTHON, "--system-site-packages"]
+    _MARKS["before"] = checkout_marks()
     run_install("--role", "lab", "--user", "alice", *common)
     run_install("--role", "router", *common)
+    _MARKS["after"] = checkout_marks()
     return root
 
 
@@ -197,6 +213,8 @@ def test_install_lays_out_units_configs_and_a_working_venv(staged):
     where = subprocess.run([str(py), "-c", "import wavedrive.common.tools.cli as m; print(m.__file__)"], capture_output=True,
                            text=True, timeout=60, cwd="/")
     assert str(staged / "opt/wavedrive/venv") in where.stdout, where.stdout + where.stderr
+    # The install built from a copy: nothing in the checkout was written (under sudo it would be root's).
+    assert _MARKS["after"] == _MARKS["before"], _MARKS
 
 
 def test_install_again_changes_nothing_and_keeps_edited_configs(staged):
