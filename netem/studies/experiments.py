@@ -478,6 +478,7 @@ def run_all(quick: bool = False, workers: int = 2, log=print, bench_steps: int |
             done_est += est[i]
             done_wall += r["wall_s"]
             left = (sum(est) - done_est) * (done_wall / done_est if done_est > 0 else 1.0) / max(1, width)
+            left = left if left > 0.0 else 0.0  # the estimates' rounding leaves -1e-14 at the end: not "-0 s"
             if "bench" in r:
                 bench_res, bench_s, bench_task = r["bench"], r["wall_s"], r
                 log(f"controller bench done ({bench_s:.1f} s); {time.perf_counter() - t0:.0f} s elapsed, "
