@@ -25,7 +25,9 @@
 #   --dry-run               print what would change, change nothing
 #   --python PY             the interpreter for the venv (default: python3; needs >= 3.11)
 #   --system-site-packages  let the venv see the interpreter's packages (numpy, zenoh... already
-#                           installed there), so pip fetches only what is missing
+#                           installed there), so pip fetches only what is missing; when PY is
+#                           itself a venv's, that venv's packages too (Python's own option would
+#                           show only its base interpreter's)
 # pip's own configuration (index, proxy, PIP_* variables) decides where packages come from.
 #   -h, --help              this text
 
@@ -173,6 +175,21 @@ else
         if "$PYTHON" -c 'import pip' 2>/dev/null; then VENV_ARGS+=(--without-pip); fi
     fi
     run "$PYTHON" -m venv "${VENV_ARGS[@]}" "$PREFIX$VENV"
+    if [ "$SYSTEM_SITE" = 1 ]; then
+        # A venv made from a venv's interpreter sees the base interpreter's packages, not that
+        # venv's: a .pth in the new venv names the latter, after the venv's own (so this
+        # install's wavedrive comes first) and before the base's.
+        PARENT_SITE="$("$PYTHON" -c 'import site, sys
+if sys.prefix != sys.base_prefix:
+    print("\n".join(p for p in site.getsitepackages() if p.startswith(sys.prefix)))')"
+        if [ -n "$PARENT_SITE" ]; then
+            say "venv $VENV: also sees the packages of $("$PYTHON" -c 'import sys; print(sys.prefix)')"
+            if [ "$DRY_RUN" = 0 ]; then
+                OWN_SITE="$("$PREFIX$VENV/bin/python" -c 'import site; print(site.getsitepackages()[0])')"
+                printf '%s\n' "$PARENT_SITE" > "$OWN_SITE/wavedrive-interpreter-site.pth"
+            fi
+        fi
+    fi
 fi
 if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$HASH" ]; then
     say "package wavedrive: up to date with this checkout"

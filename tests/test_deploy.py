@@ -44,8 +44,9 @@ USER_UNITS = {"wavedrive-operator.service"}
 EXAMPLES = sorted(p.name for p in (DEPLOY / "config").glob("*.toml"))
 SYSTEMD_ANALYZE = shutil.which("systemd-analyze")
 INSTALL = DEPLOY / "install.sh"
-# The interpreter the staged venv is built from: this test run's, whose
-# site-packages already hold every dependency (so pip fetches nothing but the build backend).
+# The interpreter the staged venv is built from: this test run's, whose site-packages (a venv's,
+# which install.sh's --system-site-packages shows the staged venv) already hold every dependency,
+# so pip fetches nothing but the build backend.
 PYTHON = sys.executable
 
 # Sections of the example configs that belong to other parts of the system and
