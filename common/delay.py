@@ -90,6 +90,19 @@ class GevDelay:
         x = self.mu - self.sigma * math.log(y) if xi == 0.0 else self.mu + self.sigma * (y ** (-xi) - 1.0) / xi
         return (x if x > 0.0 else 0.0) / 1000.0
 
+    def block_ns(self, us: list[float]) -> list[int]:
+        """``round(from_uniform(u) * 1e9)`` [ns] of each ``u``, the same operations in the same
+        order written out in one loop (netem draws its delays a block at a time: one call a
+        block, not two a packet; ``tests/test_netem_core.py`` holds the two equal)."""
+        xi, mu, sigma, log = self.xi, self.mu, self.sigma, math.log
+        out = []
+        for u in us:
+            u = 1e-300 if u < 1e-300 else (1.0 - 1e-16 if u > 1.0 - 1e-16 else u)
+            y = -log(u)
+            x = mu - sigma * log(y) if xi == 0.0 else mu + sigma * (y ** (-xi) - 1.0) / xi
+            out.append(round((x if x > 0.0 else 0.0) / 1000.0 * 1e9))
+        return out
+
     def sample_many(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """n draws at once: the same uniforms, in the same order, as n calls of ``sample``."""
         u = np.clip(rng.random(n), 1e-300, 1.0 - 1e-16)
@@ -129,6 +142,11 @@ class UniformDelay:
     def from_uniform(self, u: float) -> float:
         """The draw [s] for a uniform ``u`` in [0, 1)."""
         return (self.lo + (self.hi - self.lo) * u) / 1000.0
+
+    def block_ns(self, us: list[float]) -> list[int]:
+        """``round(from_uniform(u) * 1e9)`` [ns] of each ``u`` (see `GevDelay.block_ns`)."""
+        lo, span = self.lo, self.hi - self.lo
+        return [round((lo + span * u) / 1000.0 * 1e9) for u in us]
 
     def sample_many(self, rng: np.random.Generator, n: int) -> np.ndarray:
         return (self.lo + (self.hi - self.lo) * rng.random(n)) / 1000.0

@@ -142,21 +142,36 @@ class Policy:
     loss_rng: np.random.Generator
     link: LinkSpec | None = None
     last_drawn_ns: int = 0  # the delay drawn for the newest sample (lost or not)
+    #: the block's uniforms and the delays [ns] of those not yet used, by the model ``_ns_of`` (both
+    #: reversed: the next is ``_ns[-1]``, of ``_uniforms[len(_ns) - 1]``)
     _uniforms: list = field(default_factory=list, repr=False)
+    _ns: list = field(default_factory=list, repr=False)
+    _ns_of: object = field(default=None, repr=False)
 
     def draw_ns(self) -> int:
         """The next delay [ns]. A model that draws only uniforms (GEV, uniform) takes them
         from blocks of `UNIFORM_BLOCK` of ``delay_rng`` (the same values, in the same order,
-        as one ``random()`` call per sample: numpy's doubles are one stream); other models
-        draw from ``delay_rng`` themselves (after the block already drawn, if the model
-        was changed)."""
+        as one ``random()`` call per sample: numpy's doubles are one stream), each block's
+        delays computed at once (the model's ``block_ns``: ``round(from_uniform(u) * 1e9)``);
+        other models draw from ``delay_rng`` themselves (after the block already drawn, if
+        the model was changed)."""
+        ns = self._ns
+        if ns and self._ns_of is self.delay:  # the block's next: a sample's whole cost
+            return ns.pop()
+        return self._draw_ns()
+
+    def _draw_ns(self) -> int:
+        """`draw_ns` at a block's end, after a change of model, or for a model that draws more than uniforms."""
         m = self.delay
-        if type(m) in _UNIFORM_MODELS:
-            u = self._uniforms
-            if not u:
-                u.extend(self.delay_rng.random(UNIFORM_BLOCK)[::-1].tolist())
-            return round(m.from_uniform(u.pop()) * 1e9)
-        return round(m.sample(self.delay_rng) * 1e9)
+        if type(m) not in _UNIFORM_MODELS:
+            return round(m.sample(self.delay_rng) * 1e9)
+        if self._ns:  # the model changed within a block: the block's remaining uniforms, under this model
+            self._uniforms = self._uniforms[:len(self._ns)]
+        else:
+            self._uniforms = self.delay_rng.random(UNIFORM_BLOCK)[::-1].tolist()
+        self._ns = ns = m.block_ns(self._uniforms)
+        self._ns_of = m
+        return ns.pop()
 
     def describe(self) -> str:
         return f"{self.name} delay={self.delay.spec()} loss={self.loss.spec()} order={self.order}"

@@ -159,3 +159,26 @@ def test_block_drawn_delays_equal_one_draw_per_sample():
     n = 3 * UNIFORM_BLOCK + 5
     assert [pol.draw_ns() for _ in range(n)] == [round(model.sample(rng) * 1e9) for _ in range(n)]
     assert isinstance(rng, np.random.Generator)
+    # The model changed within a block (as `wavedrive netem set` does), to one that draws nothing
+    # and back to uniforms: the block's remaining uniforms go on, under the model of the time.
+    steps = [("gev:xi=0.2,mu=80,sigma=20", 40), ("const:300", 3), ("uniform:10,90", 300), ("gev", 30)]
+    for spec, k in steps:
+        pol.delay = m = parse_delay(spec)
+        got = [pol.draw_ns() for _ in range(k)]
+        want = [round(m.sample(rng) * 1e9) for _ in range(k)]
+        assert got == want, spec
+
+
+@pytest.mark.parametrize("spec", ["gev", "gev:xi=0,mu=57,sigma=8", "gev:xi=0.5,mu=10,sigma=50", "gev:xi=-0.2,mu=60,sigma=10",
+                                  "uniform:10,90"])
+def test_block_ns_equals_from_uniform(spec):
+    """A model's `block_ns` is ``round(from_uniform(u) * 1e9)`` of each uniform, bit for bit: the
+    scheduler's delays (`Policy.draw_ns`) come from it. Edges: 0, below 1e-300, the largest double
+    below 1, and a GEV whose lower tail goes below zero (clipped)."""
+    import numpy as np
+
+    m = parse_delay(spec)
+    us = np.random.default_rng(3).random(20_000).tolist() + [0.0, 1e-320, 1e-300, 0.5, np.nextafter(1.0, 0.0), 1e-12]
+    assert m.block_ns(us) == [round(m.from_uniform(u) * 1e9) for u in us]
+    if spec == "gev:xi=0.5,mu=10,sigma=50":
+        assert min(m.block_ns(us)) == 0  # the clip at zero is exercised
