@@ -410,9 +410,15 @@ class MessageSlot:
             if type(msg) is self._rejected:
                 self.rejects.add(key, msg)
                 return
-            if self._filter is not None and not self._filter.accept(getattr(msg, self.seq_attr)):
-                self.stale += 1
-                return
+            f = self._filter
+            if f is not None:
+                seq = getattr(msg, self.seq_attr)
+                if seq > f.last:  # `SeqFilter.accept`'s newer case, written out (once a sample, every sample)
+                    f.last = seq
+                    f.older_run = 0
+                elif not f.accept(seq):
+                    self.stale += 1
+                    return
             self._new = self.newest = (msg, t_recv_ns)
             self.accepted += 1
             ev = self._event

@@ -693,23 +693,25 @@ class SeqFilter:
     A sender restart (seq starting again from 0) is accepted after
     ``restart_after`` consecutive older samples, so a restarted operator is not
     locked out forever; the safety layer decides whether to trust it.
+    ``last``: the newest seq accepted; ``older_run``: older samples in a row since
+    (a caller may take the newer case itself: ``last = seq; older_run = 0``).
     """
 
     def __init__(self, restart_after: int = 25) -> None:
         self.last = -1
         self.dropped = 0
-        self._older_run = 0
+        self.older_run = 0
         self.restart_after = restart_after
 
     def accept(self, seq: int) -> bool:
         if seq > self.last:
             self.last = seq
-            self._older_run = 0
+            self.older_run = 0
             return True
         self.dropped += 1
-        self._older_run += 1
-        if self._older_run >= self.restart_after:
+        self.older_run += 1
+        if self.older_run >= self.restart_after:
             self.last = seq
-            self._older_run = 0
+            self.older_run = 0
             return True
         return False
