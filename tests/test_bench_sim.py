@@ -12,12 +12,14 @@ pytestmark = pytest.mark.skipif(not kernels.available(), reason=f"numba cannot r
 
 
 def test_speed_measures_both_implementations_in_one_run():
-    sp = bench_sim.speed([Impl.COMPILED, Impl.REFERENCE], repeat=1)
+    sp = bench_sim.speed([Impl.COMPILED, Impl.REFERENCE], repeat=3)
     c, r = sp[Impl.COMPILED], sp[Impl.REFERENCE]
-    assert c["sim_seconds"] == r["sim_seconds"] == 90.0
-    # the kernels speed up the plant and the RBFN, about a third of a period: measured 1.45-1.5x
-    # (`wavedrive bench sim`); 1.15 leaves room for a noisy machine
-    assert c["realtime_factor"] > 1.15 * r["realtime_factor"], (c, r)
+    assert c["sim_seconds"] == r["sim_seconds"] == 90.0 and c["runs"] == r["runs"] == 3
+    # The kernels speed up the plant and the RBFN: the least CPU time of interleaved runs, measured
+    # 1.47-2.0x over ten invocations of `wavedrive bench sim --json --repeat 5` on one day; 1.15 leaves
+    # room for a noisy machine. One run each (wall time) was not enough: the machine's speed moved
+    # between the two, and once the compiled run came out as slow as the reference one (116x, 116x).
+    assert c["realtime_factor_cpu_best"] > 1.15 * r["realtime_factor_cpu_best"], (c, r)
 
 
 def test_profile_splits_a_period_into_components():
