@@ -21,12 +21,17 @@ in its own module (and is what the equality test compares against):
   rows, a matrix inverse) stays numpy: compiled with numba's LAPACK it added
   5 s of compilation.
 
-Both do the references' operations in the same order with IEEE semantics (no
-fast-math): the same libm functions, and for the RBFN's matrix-vector and dot
-products BLAS, as numpy does (numba's ``np.dot`` calls SciPy's BLAS). On the
-machine they were written on the results are equal bit for bit; a BLAS build
-that sums in another order may differ in the last bits. ``tests/test_kernels.py``
-holds them to 1e-9.
+The plant's kernels do the reference's operations in the same order with IEEE
+semantics (no fast-math, the same libm functions): on the machine they were
+written on they equal it bit for bit. The RBFN kernel allocates nothing and
+calls no BLAS (its sums run in index order, so its result does not depend on
+which BLAS kernel the CPU selects), and it factorises each Gaussian over its
+grid's levels: one exponential per level instead of one per center (22 instead
+of 106 for the paper's grids; see the RBFN section below). Its step took 2.0–2.9
+µs against 3.6 µs before the change (``wavedrive bench sim``, its
+``rbfn_step_us_median``, three interleaved invocations each). Its rounding differs
+from the reference's exponential of a sum; ``tests/test_kernels.py`` holds every
+kernel to 1e-9 (measured: within 2e-12 over the paper's two 60 km/h runs).
 
 Why numba and not CasADi-generated C: at this size the cost is the call, not
 the arithmetic. Measured by ``wavedrive bench sim --casadi`` (one function of a
@@ -321,59 +326,62 @@ def plant_step(s, F_cmd, delta_cmd, slope, bank, wind, dt, k):
 
 
 # --------------------------------------------------------------------------- RBFN
-# The controller's read-only data travel as one float64 vector: numba's dispatch cost grows with
-# every array argument, and at this size the call is a large part of a step. Layout: the
-# constants below (R_*), then centers1 (n1 x 2), box1 (3 x 2), centers2 (n2 x 4), box2 (3 x 4),
-# P2LD (n_v x 4), each row-major; a box's rows are lo, hi and -1/b² per dimension.
+# The controller's data travel as one float64 vector: numba's dispatch cost grows with every
+# array argument, and at this size the call is a large part of a step. Layout: the constants
+# below (R_*: 25 values, the three sizes n1, n2, n_v, the grids' levels per dimension), then
+# levels1 (the first grid's levels, dimension by dimension), box1 (3 x 2), levels2, box2 (3 x 4),
+# P2LD (n_v x 4), each row-major (a box's rows are lo, hi and -1/b² per dimension), and last the
+# step's scratch: h1 (n1), h2 (n2) and one exponential per level (written by every step, so a
+# tables vector belongs to one controller, stepped from one thread).
+#
+# A grid is the tensor product of its levels (RBFGrid: numpy's meshgrid, "ij" order, the last
+# dimension fastest), so a Gaussian factorises: h_j = Π_d exp(-(c_jd - z_d)² / b_d²). The kernel
+# takes one exponential per level (10 and 12 for the paper's 5 x 5 and 3⁴ grids, not 25 and 81)
+# and the products, in dimension order. The reference (RBFGrid.activations) takes the exponential
+# of the sum: the same function, rounded differently (~1e-16 relative per activation).
 (R_M, R_KP1, R_KD1, R_GAMMA, R_DT, R_PB0, R_PB1, R_FMAX, R_FMIN, R_DMAX, R_DP0, R_DP1,
  R_K0, R_K1, R_K2, R_K3, R_ETA, R_VMIN, R_VSTEP, R_FFH, R_CF, R_CR, R_LF, R_LR, R_IZ,
- R_N1, R_N2, R_NV) = range(28)
-RBFN_K_SIZE = 28
+ R_N1, R_N2, R_NV, R_L10, R_L11, R_L20, R_L21, R_L22, R_L23) = range(34)
+RBFN_K_SIZE = 34
 
 #: rbfn_step's status: a normal step; inputs not finite (nothing changed, coast);
 #: outputs not finite (weights reset to zero, coast).
 RBFN_OK, RBFN_SKIPPED, RBFN_RESET = 0, 1, 2
 
 
-def rbfn_tables(constants, centers1, box1, centers2, box2, p2ld) -> np.ndarray:
-    """Pack the controller's read-only data into rbfn_step's ``tables`` vector (layout above).
+def rbfn_tables(constants, levels1, box1, levels2, box2, p2ld) -> np.ndarray:
+    """Pack the controller's data into rbfn_step's ``tables`` vector (layout above), scratch zeroed.
 
-    constants: the R_M..R_IZ values (25, in order); centers1 (n1, 2), centers2
-    (n2, 4): the RBF centers; box1 (3, 2), box2 (3, 4): lo, hi, -1/b²; p2ld
-    (n_v, 4): P2 L D on the speed grid.
+    constants: the R_M..R_IZ values (25, in order); levels1 (2 sequences), levels2 (4):
+    each grid's levels per dimension (its centers are their tensor product, the last
+    dimension fastest); box1 (3, 2), box2 (3, 4): lo, hi, -1/b²; p2ld (n_v, 4): P2 L D
+    on the speed grid.
     """
-    parts = [np.asarray(a, dtype=np.float64) for a in (centers1, box1, centers2, box2, p2ld)]
-    shapes = [(-1, 2), (3, 2), (-1, 4), (3, 4), (-1, 4)]
-    for a, shape in zip(parts, shapes):
-        if a.ndim != 2 or a.shape[1] != shape[1] or (shape[0] > 0 and a.shape[0] != shape[0]):
-            raise ValueError(f"rbfn_tables: expected shapes (n1, 2), (3, 2), (n2, 4), (3, 4), (n_v, 4); "
-                             f"got {[x.shape for x in parts]}")
+    lv1 = [np.asarray(x, dtype=np.float64).ravel() for x in levels1]
+    lv2 = [np.asarray(x, dtype=np.float64).ravel() for x in levels2]
+    parts = [np.asarray(a, dtype=np.float64) for a in (box1, box2, p2ld)]
+    if (len(lv1) != 2 or len(lv2) != 4 or min(len(x) for x in lv1 + lv2) < 1
+            or [a.shape[1:] for a in parts] != [(2,), (4,), (4,)] or parts[0].shape[0] != 3 or parts[1].shape[0] != 3):
+        raise ValueError(f"rbfn_tables: expected 2 and 4 non-empty level sequences, box shapes (3, 2), (3, 4) "
+                         f"and p2ld (n_v, 4); got {len(lv1)} and {len(lv2)} levels, "
+                         f"{[a.shape for a in parts]}")
     head = np.asarray(constants, dtype=np.float64)
     if head.shape != (R_N1,):
         raise ValueError(f"rbfn_tables: expected {R_N1} constants, got shape {head.shape}")
-    sizes = np.array([parts[0].shape[0], parts[2].shape[0], parts[4].shape[0]], dtype=np.float64)
-    return np.concatenate([head, sizes] + [a.ravel() for a in parts])
+    n1 = math.prod(len(x) for x in lv1)
+    n2 = math.prod(len(x) for x in lv2)
+    counts = [len(x) for x in lv1 + lv2]
+    sizes = np.array([n1, n2, parts[2].shape[0], *counts], dtype=np.float64)
+    scratch = np.zeros(n1 + n2 + sum(counts))
+    return np.concatenate([head, sizes, *lv1, parts[0].ravel(), *lv2, parts[1].ravel(), parts[2].ravel(), scratch])
 
 
 @_inline
-def _gaussian(centers, zc, box, out):
-    """out[j] = exp(-Σ_d (c_jd - zc_d)² / b_d²) (equ:rbfn1; the operations of RBFGrid.activations).
-
-    centers (n, dim); zc (dim,) already clipped to the box; box (3, dim); out (n,).
-    """
-    d = centers - zc
-    d *= d
-    acc = np.dot(d, box[2])
-    for j in range(out.shape[0]):
-        out[j] = math.exp(acc[j])
-
-
-@_inline
-def _clip_to_box(z, box):
-    """z clipped to [box[0], box[1]] per dimension, as the reference controller inlines it."""
-    for i in range(z.shape[0]):
-        v = z[i]
-        z[i] = box[0, i] if v < box[0, i] else (box[1, i] if v > box[1, i] else v)
+def _level_exps(k, lv, n, z, nb, out):
+    """k[out + i] = exp(-(level_i - z)² / b²) for the n levels at k[lv:] (nb = -1/b²)."""
+    for i in range(n):
+        a = k[lv + i] - z
+        k[out + i] = math.exp(a * a * nb)
 
 
 @_kernel("Tuple((int64, float64, float64, float64, float64, float64, boolean, boolean))("
@@ -386,9 +394,10 @@ def rbfn_step(X, Y, psi, vx, vy, r, delta, X_d, Y_d, psi_d, v_xd, v_yd, r_d, a_x
     Inputs: the measurement (X, Y [m], psi [rad], vx, vy [m/s], r [rad/s],
     delta [rad]) and the reference (X_d, Y_d, psi_d, v_xd, v_yd, r_d, a_xd,
     a_yd, rdot_d). W1 (n1,), w2 (n2,): the weights, updated in place. k: the
-    tables vector (:func:`rbfn_tables`). F_c and delta_c are saturated; on
-    RBFN_SKIPPED nothing changed, on RBFN_RESET the weights were zeroed; both
-    return F = delta_c = 0.
+    tables vector (:func:`rbfn_tables`; its scratch is written). F_c and delta_c
+    are saturated; on RBFN_SKIPPED nothing changed, on RBFN_RESET the weights
+    were zeroed; both return F = delta_c = 0. No allocation and no BLAS call:
+    the sums run in index order.
     """
     chk = (X + Y + psi + vx + vy + r + delta
            + X_d + Y_d + psi_d + v_xd + v_yd + r_d + a_xd + a_yd + rdot_d)
@@ -397,16 +406,21 @@ def rbfn_step(X, Y, psi, vx, vy, r, delta, X_d, Y_d, psi_d, v_xd, v_yd, r_d, a_x
     n1 = int(k[R_N1])
     n2 = int(k[R_N2])
     nv = int(k[R_NV])
-    o = RBFN_K_SIZE
-    c1 = k[o:o + 2 * n1].reshape((n1, 2))
-    o += 2 * n1
-    box1 = k[o:o + 6].reshape((3, 2))
-    o += 6
-    c2 = k[o:o + 4 * n2].reshape((n2, 4))
-    o += 4 * n2
-    box2 = k[o:o + 12].reshape((3, 4))
-    o += 12
-    p2ld = k[o:o + 4 * nv].reshape((nv, 4))
+    a0 = int(k[R_L10])
+    a1 = int(k[R_L11])
+    b0 = int(k[R_L20])
+    b1 = int(k[R_L21])
+    b2 = int(k[R_L22])
+    b3 = int(k[R_L23])
+    lv1 = RBFN_K_SIZE  # offsets into k
+    box1 = lv1 + a0 + a1
+    lv2 = box1 + 6
+    box2 = lv2 + b0 + b1 + b2 + b3
+    p2ld = box2 + 12
+    h1 = p2ld + 4 * nv  # scratch
+    h2 = h1 + n1
+    x1 = h2 + n2
+    x2 = x1 + a0 + a1
 
     # tracking errors (vehicle/controllers/base.py tracking_errors, wrap)
     c = math.cos(psi_d)
@@ -424,32 +438,47 @@ def rbfn_step(X, Y, psi, vx, vy, r, delta, X_d, Y_d, psi_d, v_xd, v_yd, r_d, a_x
     e3 = (psi - psi_d + math.pi) % (2.0 * math.pi) - math.pi
     de3 = r - r_d
 
-    # longitudinal: equ:hatf, equ:longctllaw, equ:laonglaw
-    z1 = np.empty(2)
-    z1[0] = e1
-    z1[1] = de1
-    _clip_to_box(z1, box1)
-    h1 = np.empty(n1)
-    _gaussian(c1, z1, box1, h1)
-    f_hat = np.dot(W1, h1)
+    # longitudinal: equ:hatf, equ:longctllaw, equ:laonglaw (inputs clipped to the operating box)
+    _level_exps(k, lv1, a0, _clip(e1, k[box1], k[box1 + 2]), k[box1 + 4], x1)
+    _level_exps(k, lv1 + a0, a1, _clip(de1, k[box1 + 1], k[box1 + 3]), k[box1 + 5], x1 + a0)
+    f_hat = 0.0
+    j = 0
+    for i0 in range(a0):
+        g0 = k[x1 + i0]
+        for i1 in range(a1):
+            h = g0 * k[x1 + a0 + i1]
+            k[h1 + j] = h
+            f_hat += W1[j] * h
+            j += 1
     cd = math.cos(delta)
     F = 2.0 / (1.0 + cd) * (k[R_M] * a_xd + f_hat - k[R_KP1] * e1 - k[R_KD1] * de1)
     sat_F = F > k[R_FMAX] or F < k[R_FMIN]
     if not sat_F:
         g = k[R_GAMMA] * k[R_DT] * (k[R_PB0] * e1 + k[R_PB1] * de1)
         for j in range(n1):
-            W1[j] -= g * h1[j]
+            W1[j] -= g * k[h1 + j]
 
     # lateral: equ:hatg, equ:latctllaw, equ:laterallawa
-    z2 = np.empty(4)
-    z2[0] = e2
-    z2[1] = de2
-    z2[2] = e3
-    z2[3] = de3
-    _clip_to_box(z2, box2)
-    h2 = np.empty(n2)
-    _gaussian(c2, z2, box2, h2)
-    gs = np.dot(w2, h2)
+    o1 = x2 + b0
+    o2 = o1 + b1
+    o3 = o2 + b2
+    _level_exps(k, lv2, b0, _clip(e2, k[box2], k[box2 + 4]), k[box2 + 8], x2)
+    _level_exps(k, lv2 + b0, b1, _clip(de2, k[box2 + 1], k[box2 + 5]), k[box2 + 9], o1)
+    _level_exps(k, lv2 + b0 + b1, b2, _clip(e3, k[box2 + 2], k[box2 + 6]), k[box2 + 10], o2)
+    _level_exps(k, lv2 + b0 + b1 + b2, b3, _clip(de3, k[box2 + 3], k[box2 + 7]), k[box2 + 11], o3)
+    gs = 0.0
+    j = 0
+    for i0 in range(b0):
+        g0 = k[x2 + i0]
+        for i1 in range(b1):
+            g01 = g0 * k[o1 + i1]
+            for i2 in range(b2):
+                g012 = g01 * k[o2 + i2]
+                for i3 in range(b3):
+                    h = g012 * k[o3 + i3]
+                    k[h2 + j] = h
+                    gs += w2[j] * h
+                    j += 1
     gy = gs * k[R_DP0]
     gpsi = gs * k[R_DP1]
     v = vx if vx > k[R_VMIN] else k[R_VMIN]
@@ -476,9 +505,10 @@ def rbfn_step(X, Y, psi, vx, vy, r, delta, X_d, Y_d, psi_d, v_xd, v_yd, r_d, a_x
             i = nv - 1
         else:
             i = int(fi)
-        g = k[R_ETA] * k[R_DT] * (p2ld[i, 0] * e2 + p2ld[i, 1] * de2 + p2ld[i, 3] * de3)
+        q = p2ld + 4 * i
+        g = k[R_ETA] * k[R_DT] * (k[q] * e2 + k[q + 1] * de2 + k[q + 3] * de3)
         for j in range(n2):
-            w2[j] += g * h2[j]
+            w2[j] += g * k[h2 + j]
 
     if F - F != 0.0 or dl - dl != 0.0:
         W1[:] = 0.0

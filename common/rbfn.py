@@ -49,11 +49,12 @@ class GridSpec:
 class RBFGrid:
     """Gaussian basis on a uniform grid; ``activations(z)`` returns h(z) (a view into a reused buffer)."""
 
-    __slots__ = ("spec", "centers", "widths", "inv_b2", "size", "_z", "_d", "_h", "_neg_inv_b2", "lo", "hi")
+    __slots__ = ("spec", "centers", "widths", "inv_b2", "size", "_z", "_d", "_h", "_neg_inv_b2", "lo", "hi", "levels")
 
     def __init__(self, spec: GridSpec) -> None:
         self.spec = spec
         levels = [np.linspace(a, b, int(k)) for a, b, k in zip(spec.lo, spec.hi, spec.n)]
+        self.levels = tuple(levels)  # per dimension; the centers are their tensor product, the last dimension fastest
         mesh = np.meshgrid(*levels, indexing="ij")
         self.centers = np.stack([m.ravel() for m in mesh], axis=1)  # (size, dim)
         spacing = np.array([(b - a) / (int(k) - 1) for a, b, k in zip(spec.lo, spec.hi, spec.n)])

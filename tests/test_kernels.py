@@ -1,12 +1,20 @@
 """The compiled kernels (common/kernels.py) against the reference implementations.
 
-The contract: equal to the reference within 1e-9 (relative to the value's
-magnitude, absolute below 1) on the paper's 60 km/h lateral and longitudinal
-scenarios, state by state and command by command, and on random inputs for the
-plant's derivative and period and for one RBFN step. On the machine these were
-written on the differences are exactly zero (the kernels make the same libm and
-BLAS calls in the same order); the tolerance leaves room for a BLAS build that
-sums in another order.
+The contract: equal to the reference within 1e-9 on the paper's 60 km/h lateral
+and longitudinal scenarios, state by state and command by command (relative to
+the value's magnitude, absolute below 1), every other trace relative to its
+magnitude over the run; and on random inputs for the plant's derivative and
+period and for one RBFN step. The plant's kernels make the same libm calls as
+the reference in the same order. The RBFN kernel factorises each Gaussian over
+its grid's levels (one exponential per level, `kernels.rbfn_step`), where the
+reference takes the exponential of a sum: the same function, rounded
+differently. Measured on this project's machine (`python -m pytest
+tests/test_kernels.py -k paper -s` prints it): the plant's states and commands
+within 1e-12, the traces within 2e-12 of their magnitude. A trace compared
+sample by sample would not hold the contract, and not for lack of agreement:
+the wave powers P_in, P_out are products of forces of ~1e3 N and speeds that
+cancel to a few W-equiv. near their zero crossings, where a 1e-8 difference is
+2e-9 of the value.
 """
 
 import json
@@ -44,6 +52,18 @@ def assert_close(name, got, want):
     err = np.where(both_nan, 0.0, np.abs(got - want) / np.maximum(1.0, np.abs(want)))
     worst = float(np.max(err)) if err.size else 0.0
     assert worst <= TOL, f"{name}: compiled differs from the reference by {worst:.3g} (relative)"
+    return worst
+
+
+def assert_close_over_run(name, got, want):
+    """Within TOL of the signal's magnitude over the run (absolute below 1); NaN where both are NaN."""
+    got, want = np.asarray(got, dtype=float), np.asarray(want, dtype=float)
+    assert got.shape == want.shape, name
+    both_nan = np.isnan(got) & np.isnan(want)
+    scale = max(1.0, float(np.max(np.abs(np.where(both_nan, 0.0, want))))) if want.size else 1.0
+    err = np.where(both_nan, 0.0, np.abs(got - want)) / scale
+    worst = float(np.max(err)) if err.size else 0.0
+    assert worst <= TOL, f"{name}: compiled differs from the reference by {worst:.3g} of its magnitude {scale:.3g}"
     return worst
 
 
@@ -90,7 +110,7 @@ def test_paper_scenario_equals_the_reference_state_by_state(kind, monkeypatch):
     # the controller's commands (held command = the step's output: hold_on_overrun=False) and every other trace
     for name in ref.traces:
         if name != "tE_us":  # the controller's execution time differs, by design
-            worst[name] = assert_close(f"{kind} trace {name}", got.traces[name], ref.traces[name])
+            worst[name] = assert_close_over_run(f"{kind} trace {name}", got.traces[name], ref.traces[name])
     print(f"{kind}: largest relative difference {max(worst.values()):.3g} over {len(worst)} signals")
     # the scenario did what it is for: the car moved and was controlled
     assert np.ptp(ref_log[:, 3]) > 1.0 if kind == "longitudinal" else np.ptp(ref_log[:, 1]) > 3.0

@@ -4,7 +4,10 @@
 metrics of a run (timing-dependent fields left out); the stored digests in
 tests/data/sim_digests.json were written by the code before the optimisation
 (main at e0446ea, with this module copied in: `python -m
-wavedrive.netem.studies.sim_digest --write`), per kernel implementation. A
+wavedrive.netem.studies.sim_digest --write`), per kernel implementation; the
+compiled ones were recorded again when the RBFN kernel began to factorise its
+Gaussians (a last-bit change: the stored plain metrics moved by at most 2.1e-13
+relative, `python -m wavedrive.netem.studies.sim_digest` before the re-record). A
 changed operation order in any period shows here as a different hash and, for
 a larger change, a different table metric; a change meant to change results
 re-records them and says so.
@@ -13,8 +16,8 @@ The hashes hold on the host that recorded them (`sim_digest.host`: the CPU, for
 which numba compiles the kernels and by which OpenBLAS picks its own, the C
 library and the numerical packages). On another host the stored plain metrics
 are checked instead, to 1e-9 relative (the kernels' contract with the
-reference; the compiled and reference digests, which differ in the plant's
-last bits, store the same metrics to the last digit).
+reference; the compiled and reference digests differ in the RBFN's last
+bits, and their stored metrics by at most 2.1e-13 relative).
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ cannot hold a command either.
 
 The digests of the code before an optimisation are stored in
 ``tests/data/sim_digests.json`` per kernel implementation (compiled and
-reference differ in the last bits of the plant's arithmetic), with a few
+reference differ in the last bits of the RBFN's arithmetic), with a few
 metrics in plain numbers beside each hash so a mismatch can be told from a
 last-bit change (`compare`). ``tests/test_sim_digest.py`` checks them.
 

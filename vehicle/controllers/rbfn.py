@@ -197,13 +197,13 @@ class RbfnController:
         self._tables = self._kernel_tables()
 
     def _kernel_tables(self) -> np.ndarray:
-        """The compiled kernel's read-only data (kernels.rbfn_tables): constants, both grids, P2 L D."""
+        """The compiled kernel's data (kernels.rbfn_tables): constants, both grids' levels, P2 L D, scratch."""
         p, cfg = self.p, self.cfg
         constants = (p.m, self.kp1, self.kd1, self.gamma, self.dt, self._pb[0], self._pb[1], p.F_max, p.F_min,
                      p.delta_max, self.Dpinv[0], self.Dpinv[1], *cfg.K, cfg.eta, p.v_slip_min, cfg.v_grid_step,
                      1.0 if cfg.feedforward_H else 0.0, p.C_af, p.C_ar, p.lf, p.lr, p.Iz)  # the kernels.R_* order
-        return kernels.rbfn_tables(constants, self.grid1.centers, (self.grid1.lo, self.grid1.hi, -self.grid1.inv_b2),
-                                   self.grid2.centers, (self.grid2.lo, self.grid2.hi, -self.grid2.inv_b2), self.P2LD)
+        return kernels.rbfn_tables(constants, self.grid1.levels, (self.grid1.lo, self.grid1.hi, -self.grid1.inv_b2),
+                                   self.grid2.levels, (self.grid2.lo, self.grid2.hi, -self.grid2.inv_b2), self.P2LD)
 
     def init_state(self) -> RbfnState:
         return RbfnState(self.grid1.size, self.grid2.size)
