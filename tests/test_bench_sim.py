@@ -53,5 +53,6 @@ def test_interpreter_work_is_the_same_on_every_run():
         assert w["periods"] == 10
         # measured ~125 Python calls and ~6,000 bytecodes a period (`wavedrive bench sim --interp`)
         assert 50 < w["python_calls_per_period"] < 1000 and 1000 < w["bytecodes_per_period"] < 50_000, w
-        # ~135 calls of C functions (numba's kernels, math, builtins), 3-5 of them min/max (`--interp`)
-        assert 20 < w["c_calls_per_period"] < 2000 and 0 <= w["min_max_calls_per_period"] <= w["c_calls_per_period"], w
+        # ~135 calls of C functions (numba's kernels, math, builtins), 5 of them min/max (`--interp`); more than
+        # 10 would mean the builtins (~250 ns a call on 3.11) came back into the period's code
+        assert 20 < w["c_calls_per_period"] < 2000 and 0 <= w["min_max_calls_per_period"] <= 10, w

@@ -79,3 +79,10 @@ def test_recording_only_the_metric_traces_gives_the_same_metrics():
         D._canon({k: v for k, v in full.metrics.items() if k not in timed})
     with pytest.raises(ValueError, match="record must be"):
         D.run_case("lateral_60_loss_tdpa", record="traces")
+
+
+def test_a_missing_digest_file_is_named_and_fails(tmp_path, capsys):
+    missing = tmp_path / "nowhere.json"
+    assert D.main(["--file", str(missing)]) == 2
+    assert f"no stored digests at {missing}" in capsys.readouterr().err
+    assert D.DEFAULT_FILE.is_absolute() and D.DEFAULT_FILE.exists()  # found from any directory in the checkout

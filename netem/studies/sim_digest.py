@@ -52,9 +52,10 @@ CASES: dict[str, tuple[str, dict, dict]] = {
 #: Metrics stored in plain numbers beside each digest (the ones the paper's tables report).
 SHOWN = ("t1_s", "t2_s", "h1_kmh", "h2_kmh", "l1_m", "l2_m", "cones_hit", "wave_energy_min_J", "lost")
 
-#: The stored digests, in the checkout (relative to where the command runs: an installed
-#: package has no tests/ beside it).
-DEFAULT_FILE = Path("tests") / "data" / "sim_digests.json"
+#: The stored digests, in the checkout: beside this module's package when it runs from one (an
+#: editable install), else relative to where the command runs (an installed package has no tests/).
+_CHECKOUT_FILE = Path(__file__).resolve().parents[2] / "tests" / "data" / "sim_digests.json"
+DEFAULT_FILE = _CHECKOUT_FILE if _CHECKOUT_FILE.exists() else Path("tests") / "data" / "sim_digests.json"
 
 
 def run_case(name: str, **extra):
@@ -171,9 +172,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m wavedrive.netem.studies.sim_digest", description=__doc__.split("\n")[0])
     ap.add_argument("--write", action="store_true", help="record the digests (every implementation) into --file")
     ap.add_argument("--file", type=Path, default=DEFAULT_FILE,
-                    help=f"the stored digests (default {DEFAULT_FILE}, run from the checkout)")
+                    help=f"the stored digests (default {DEFAULT_FILE})")
     ap.add_argument("--case", action="append", help="only these cases (default: all)")
     a = ap.parse_args(argv)
+    if not a.write and not a.file.exists():
+        print(f"sim_digest: no stored digests at {a.file}: run it from the checkout, or name the file with --file",
+              file=sys.stderr)
+        return 2
     impls = [kernels.Impl.REFERENCE] + ([kernels.Impl.COMPILED] if kernels.available() else [])
     stored = load(a.file) if a.file.exists() else {}
     bad = 0
