@@ -85,4 +85,5 @@ def test_a_missing_digest_file_is_named_and_fails(tmp_path, capsys):
     missing = tmp_path / "nowhere.json"
     assert D.main(["--file", str(missing)]) == 2
     assert f"no stored digests at {missing}" in capsys.readouterr().err
-    assert D.DEFAULT_FILE.is_absolute() and D.DEFAULT_FILE.exists()  # found from any directory in the checkout
+    # an editable install finds the checkout's file from any directory; an installed package, from the checkout's root
+    assert D.DEFAULT_FILE.exists()
