@@ -570,6 +570,7 @@ class OperatorNode:
             "frames_warped": self.frames_warped,
             "frames_invalid": self.frames_invalid,
             "rejected": self.rejects.as_dict(),
+            "rejected_last": self.rejects.last_as_dict(),  # what each count was for: its last detail
             "rejected_total": self.rejects.total(),
             "clock_offset_ms": round(self.sync.offset_ns / 1e6, 4),
             "clock_min_rtt_ms": None if self.sync.min_rtt_ns is None else round(self.sync.min_rtt_ns / 1e6, 4),

@@ -37,7 +37,7 @@ def test_the_operator_verifier_by_reason():
     now = 10_000 * MS
     # authentic but echoing no operator time yet: refused, yet it teaches the session and a vehicle time to echo
     r = v.open("veh/back", veh.seal("veh/back", _back(), 5 * MS, session=7, echo_ns=0), now)
-    assert r.reason == "too_old" and v.session == 7 and v.vehicle_t_ns == 5 * MS
+    assert r.reason == "unechoed" and v.session == 7 and v.vehicle_t_ns == 5 * MS
     ok = veh.seal("veh/back", _back(1), 6 * MS, session=7, echo_ns=now - 50 * MS)
     assert v.open("veh/back", ok, now)[1].seq == 101
     assert v.open("veh/back", ok, now).reason == "replay"
@@ -51,7 +51,9 @@ def test_the_operator_verifier_by_reason():
     # a restarted vehicle: a new session, its own sequence (even a lower one) is fresh
     again = auth.Sealer(KEY, "car1", seq0=10).seal("veh/back", _back(session=8), 9 * MS, session=8, echo_ns=now - MS)
     assert v.open("veh/back", again, now)[1].session == 8 and v.session == 8
-    assert dict(v.counts) == {"too_old": 2, "replay": 1, "out_of_order": 1, "bad_mac": 2, "unauthenticated": 1}
+    assert dict(v.counts) == {"unechoed": 1, "too_old": 1, "replay": 1, "out_of_order": 1, "bad_mac": 2,
+                              "unauthenticated": 1}
+    assert set(v.counts) <= set(auth.TELEMETRY_REASONS)
     assert v.accepted == 2 and "00" not in repr(v)
 
 
@@ -168,6 +170,6 @@ def test_a_real_operator_refuses_forged_and_replayed_telemetry(tmp_path, endpoin
     rej = s["telemetry_rejected"]
     assert s["telemetry_auth"] and s["telemetry_accepted"] == 1, s
     assert rej.get("unauthenticated", 0) >= 5 and rej.get("bad_mac", 0) >= 10 and rej.get("replay", 0) >= 3, rej
-    assert rej.get("too_old", 0) >= 1  # the unechoed ones
+    assert rej.get("unechoed", 0) >= 1  # the vehicle's messages before it heard an authenticated command
     assert s["back_msgs_received"] == 1 and s["state_msgs_received"] == 0, s  # only the authentic wave was used
     assert not any(e["mode"] == "ARMED" for e in s.get("events_seen", [])), s

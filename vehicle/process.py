@@ -548,6 +548,7 @@ class VehicleNode:
             "frames_sent": self.frames_sent,
             "nonfinite_commands": self.nonfinite,
             "rejected": self.rejects.as_dict(),
+            "rejected_last": self.rejects.last_as_dict(),  # what each count was for: its last detail
             "rejected_total": self.rejects.total(),
             "max_tracking_lateral_error_m": round(self.max_e_lat, 4),
             "max_tracking_speed_error_kmh": round(self.max_e_v * 3.6, 4),

@@ -58,8 +58,10 @@ keeps them from being passed off as commands, and commands as telemetry). Its
 envelope carries the vehicle's session and echoes the operator-clock send time
 of the newest authenticated forward wave it used (0 before it has one). The
 operator (`TelemetryVerifier`) checks the MAC, freshness on its own clock (the
-echo's age within the same adaptive limit; no echo yet or an old one:
-``too_old``) and the sequence per vehicle session (``replay``,
+echo's age within the same adaptive limit: an old one is ``too_old``; none
+yet, ``unechoed``: what the vehicle sealed before it heard an authenticated
+forward wave, about one round trip of its messages at start-up: 51-52 backward
+waves and as many states at 500 ms each way, `wavedrive demo --delay const:500 --json`) and the sequence per vehicle session (``replay``,
 ``out_of_order``); what it rejects it counts and never uses, so forged or
 replayed telemetry cannot move the HUD, the wave channel or the arming logic,
 and an operator with a key never arms over a link whose telemetry it cannot
@@ -109,6 +111,9 @@ WINDOW = 4096
 #: Rejection reasons of `Verifier.open`, each counted.
 REASONS = ("unauthenticated", "malformed", "invalid", "unknown_key", "forbidden", "bad_mac",
            "wrong_session", "too_old", "replay", "out_of_order")
+#: Rejection reasons of `TelemetryVerifier.open` (the operator's), each counted.
+TELEMETRY_REASONS = ("unauthenticated", "malformed", "invalid", "unknown_key", "bad_mac", "unechoed", "too_old",
+                     "replay", "out_of_order")
 DRIVE = "drive"
 ESTOP = "estop"
 MIN_KEY_BYTES = 16
@@ -319,7 +324,7 @@ class TelemetryVerifier:
     operator time (int or `FreshnessLimit`). ``session``: the newest vehicle
     session a MAC-valid message carried (None before one); the sequence is
     tracked per (session, stream), so a restarted vehicle starts afresh.
-    Counts every rejection in ``counts`` by reason (`REASONS`)."""
+    Counts every rejection in ``counts`` by reason (`TELEMETRY_REASONS`)."""
 
     def __init__(self, key: bytes, vehicle_id: str, max_age_ns: "int | FreshnessLimit") -> None:
         self._key = key
@@ -356,9 +361,11 @@ class TelemetryVerifier:
         if env.echo_ns:
             self.freshness.observe(now_ns, age)
         limit = self.freshness.limit_ns(now_ns)
-        if env.echo_ns == 0 or age > limit or age < 0:
-            what = "echoes no operator time yet" if env.echo_ns == 0 else f"echoes an operator time {age / 1e6:.0f} ms old"
-            return self._reject("too_old", f"{what} (limit {limit / 1e6:.0f} ms)")
+        if env.echo_ns == 0:
+            return self._reject("unechoed", "echoes no operator time yet: sealed before the vehicle heard an "
+                                            "authenticated forward wave")
+        if age > limit or age < 0:
+            return self._reject("too_old", f"echoes an operator time {age / 1e6:.0f} ms old (limit {limit / 1e6:.0f} ms)")
         return _sequenced(self, self._tracks.setdefault((env.session, stream), _Track()), env)
 
 

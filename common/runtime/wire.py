@@ -676,6 +676,13 @@ class RejectCounter:
             out.setdefault(key, {})[reason] = n
         return out
 
+    def last_as_dict(self) -> dict[str, dict[str, str]]:
+        """{key: {reason: the last rejection's detail}} (for JSON summaries: what a count was for)."""
+        out: dict[str, dict[str, str]] = {}
+        for (key, reason), detail in self.last.items():
+            out.setdefault(key, {})[reason] = detail
+        return out
+
 
 def to_builtins(msg: Message) -> dict:
     """A JSON-ready dict of a message (bytes become their length, for `echo`)."""
