@@ -323,3 +323,46 @@ def test_compiled_nmpc_drives_as_the_virtual_machine_does(solver):
     print(f"{name}: max |dY| {dY:.3g} m, |dF| {dF:.3g} N, |d delta| {dd:.3g} rad")
     assert dY < 1e-10 and dF < 1e-4 and dd < 1e-9
     assert runs[0].traces["Y"][-1] > 0.5  # and the car is changing lanes
+
+
+def test_a_library_being_compiled_elsewhere_is_busy_only_when_asked_not_to_wait(tmp_path):
+    """nmpc_codegen's lock: within `without_waiting`, a held lock is `Busy` (flock locks of two open
+    file descriptions conflict, within one process too), outside it is waited for."""
+    import threading
+
+    from wavedrive.vehicle.controllers import nmpc_codegen
+
+    path = tmp_path / "nmpc-x.lock"
+    with open(path, "w") as holder, open(path, "w") as other:
+        nmpc_codegen._lock(holder, True)
+        with pytest.raises(nmpc_codegen.Busy, match="another process is compiling nmpc-x"):
+            nmpc_codegen._lock(other, False)
+        got = []
+        t = threading.Thread(target=lambda: (nmpc_codegen._lock(other, True), got.append("locked")))
+        t.start()
+        t.join(0.2)
+        assert got == []  # waiting while the holder compiles
+        import fcntl
+
+        fcntl.flock(holder, fcntl.LOCK_UN)
+        t.join(10)
+        assert got == ["locked"]
+    assert nmpc_codegen._wait
+    with nmpc_codegen.without_waiting():
+        assert not nmpc_codegen._wait
+    assert nmpc_codegen._wait
+
+
+def test_a_worker_prepares_first_the_nmpc_problems_nobody_else_is_compiling():
+    from wavedrive.netem.studies.experiments import prepare_nmpc
+    from wavedrive.vehicle.controllers import nmpc_codegen
+
+    calls = []
+
+    def make(name):  # "nmpc" is being compiled by another worker: Busy when not waiting
+        calls.append((name, nmpc_codegen._wait))
+        if name == "nmpc" and not nmpc_codegen._wait:
+            raise nmpc_codegen.Busy("another process is compiling it")
+
+    assert prepare_nmpc(("nmpc", "nmpc-sqp"), make) == ["nmpc-sqp", "nmpc"]
+    assert calls == [("nmpc", False), ("nmpc-sqp", False), ("nmpc", True)]  # the busy one last, waited for

@@ -321,16 +321,46 @@ def estimate_s(job: dict) -> float:
     return RUN_OVERHEAD_S + run_cost(c, sim_seconds(job)) * 1e-6
 
 
-def prepare_worker() -> None:
-    """Worker initializer: compile (or find in the cache) both NMPC problems of the full-size car (the
-    only preset the tables and the bench run NMPC on) once per machine before the runs start, so no
-    run waits on the compiler (workers that need one library at once take its lock: one compiles);
-    import the simulator."""
-    from wavedrive.common.params import preset
-    from wavedrive.vehicle.controllers import make
+#: The NMPC problems a worker prepares (`prepare_worker`): the full-size car's, the only preset the
+#: tables and the bench run NMPC on.
+NMPC_PROBLEMS = ("nmpc", "nmpc-sqp")
 
-    for name in ("nmpc", "nmpc-sqp"):
-        make(name, preset("full"), 0.02)
+
+def prepare_nmpc(names=NMPC_PROBLEMS, make=None) -> list[str]:
+    """Compile (or find in the cache) the NMPC problems ``names``; returns the order they became ready.
+
+    A problem another worker is compiling is left for later (`nmpc_codegen.without_waiting`):
+    two workers on a cold cache compile two problems at once, not one after the other
+    while the second waits on its lock; what is left is then waited for and loaded.
+    ``make(name)``: builds the controller (default: `wavedrive.vehicle.controllers.make`
+    on the full-size preset)."""
+    from wavedrive.vehicle.controllers import nmpc_codegen
+
+    if make is None:
+        from wavedrive.common.params import preset
+        from wavedrive.vehicle.controllers import make as make_controller
+
+        def make(name):
+            return make_controller(name, preset("full"), 0.02)
+
+    ready, later = [], []
+    with nmpc_codegen.without_waiting():
+        for name in names:
+            try:
+                make(name)
+                ready.append(name)
+            except nmpc_codegen.Busy:
+                later.append(name)
+    for name in later:
+        make(name)  # waits for the other worker's compiler, then loads its library
+        ready.append(name)
+    return ready
+
+
+def prepare_worker() -> None:
+    """Worker initializer: prepare the NMPC problems once per machine before the runs start
+    (`prepare_nmpc`), so no run waits on the compiler; import the simulator."""
+    prepare_nmpc()
     import wavedrive.netem.sim  # noqa: F401
 
 

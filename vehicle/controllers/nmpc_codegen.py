@@ -11,7 +11,8 @@ Cache: ``$WAVEDRIVE_CACHE_DIR`` or ``$XDG_CACHE_HOME/wavedrive`` or
 its C source, the compiler command and CasADi's version, so a changed model,
 preset or option compiles anew and nothing stale is loaded. Processes that need
 the same library at once take a file lock: one compiles (5-15 s with gcc -O2 on
-this project's machine), the others wait and load it. Within a process the path
+this project's machine), the others wait and load it, or, within `without_waiting`,
+compile another problem first. Within a process the path
 is remembered by the problem's key, so a new controller costs one library load.
 
 Off (the controller then uses CasADi's virtual machine, same problem and results
@@ -22,6 +23,7 @@ when compiling fails (a warning says why, once per problem).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import shutil
@@ -33,6 +35,37 @@ from pathlib import Path
 
 FLAGS = ("-O2", "-fPIC", "-shared")
 _memo: dict[str, Path | None] = {}
+_wait = True  # False inside `without_waiting`
+
+
+class Busy(Exception):
+    """Another process holds the library's lock (it is compiling it), and this one asked not to wait
+    (`without_waiting`): it may do other work and ask again."""
+
+
+@contextlib.contextmanager
+def without_waiting():
+    """Within: `library` raises `Busy` instead of waiting while another process compiles the same library.
+
+    A worker that prepares several problems at once takes one that nobody is compiling
+    first (`wavedrive.netem.studies.experiments.prepare_worker`), so two workers on a cold
+    cache compile two problems at once instead of one after the other."""
+    global _wait
+    before, _wait = _wait, False
+    try:
+        yield
+    finally:
+        _wait = before
+
+
+def _lock(f, wait: bool) -> None:
+    """An exclusive lock on the open file ``f``; without ``wait``, `Busy` if another process holds it."""
+    import fcntl
+
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        raise Busy(f"another process is compiling {Path(f.name).stem}") from None
 
 
 def compiler() -> str | None:
@@ -62,7 +95,8 @@ def library(key: str, build: Callable[[], object]) -> Path | None:
 
     ``key`` must identify the problem completely (model parameters, horizon,
     weights, solver): it is only an in-process shortcut; the file's name comes
-    from the generated source itself.
+    from the generated source itself. Within `without_waiting`, `Busy` while
+    another process compiles it (nothing is remembered: ask again).
     """
     if key in _memo:
         return _memo[key]
@@ -99,10 +133,8 @@ def _compile(solver) -> Path:
         lib = out_dir / f"nmpc-{digest}.so"
         if lib.exists():
             return lib
-        import fcntl
-
         with open(out_dir / f"nmpc-{digest}.lock", "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)  # another process may be compiling the same library
+            _lock(lock, _wait)  # another process may be compiling the same library
             if lib.exists():
                 return lib
             built = Path(tmp) / "nmpc.so"
