@@ -481,6 +481,15 @@ class Scheduler:
         times += [link.next_ns for link in self.links.values() if link.next_ns is not None]
         return min(times) if times else None
 
+    def idle(self, now_ns: int) -> bool:
+        """Whether `pop_due` at ``now_ns`` would return nothing and change nothing: no link to
+        advance, and the due heap's head (if any) later than ``now_ns``. A caller that polls
+        every period (the simulator's `LinkBus`, three times a period) asks this first."""
+        if self.staged or self.links:
+            return False
+        heap = self.heap
+        return not heap or heap[0][0] > now_ns
+
     def pop_due(self, now_ns: int) -> list[Item]:
         """Every held sample due at or before ``now_ns``, in due order (ties: arrival order)."""
         if self.staged or self.links:

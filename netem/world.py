@@ -95,10 +95,8 @@ class LinkBus:
         subscribers, in due order; returns how many."""
         sch = self.scheduler
         now = self.clock() if now_ns is None else now_ns
-        if not (sch.staged or sch.links):  # no link to advance: nothing is due if the heap's head is not
-            heap = sch.heap
-            if not heap or heap[0][0] > now:
-                return 0  # two of a period's three calls, mostly: no list made, no call
+        if sch.idle(now):
+            return 0  # two of a period's three calls, mostly: no list made
         items = sch.pop_due(now)
         if items:
             deliver, t_recv = self.direct.deliver, self.clock()  # received now (the clock stands still meanwhile)

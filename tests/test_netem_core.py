@@ -51,6 +51,19 @@ def test_constant_delay_and_prefix_swap():
     assert s.pop_due(1019 * MS) == [] and s.pop_due(1020 * MS) == [it]
 
 
+def test_idle_says_when_pop_due_would_return_nothing():
+    s = sched(delay="const:20")
+    assert s.idle(0)  # nothing held
+    it = s.admit("in/car1/op/fwd", b"abc", 1000 * MS)
+    assert s.idle(1019 * MS) and s.pop_due(1019 * MS) == []
+    assert not s.idle(1020 * MS) and s.pop_due(1020 * MS) == [it] and s.idle(1020 * MS)
+    # behind a link (a rate; made at the first sample) the link must be advanced: never idle then
+    linked = sched(delay="const:0", up={"rate": "1mbit"})
+    assert linked.idle(0)
+    linked.admit("in/car1/veh/back", b"x" * 1000, 0)
+    assert not linked.idle(0) and not linked.idle(10**12)
+
+
 def test_fifo_never_overtakes_and_independent_does():
     n = 400
     for order, expect_reorder in (("fifo", False), ("independent", True)):
