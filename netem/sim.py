@@ -89,6 +89,9 @@ class SimResult:
     t: np.ndarray
     traces: dict[str, np.ndarray]
     metrics: dict[str, Any] = field(default_factory=dict)
+    #: The vehicle's mode changes, each {"t": s since the vehicle node started (the warm-up
+    #: included), "mode", "reason"}: why a run that ended STOPPED stopped.
+    transitions: list[dict] = field(default_factory=list)
 
 
 def _spec(model) -> str:
@@ -223,6 +226,7 @@ def simulate(scenario: Scenario, controller: str = "rbfn", params: VehicleParams
     if record:  # the largest distance from the lane [m] (a car that drifted off its lane shows it here)
         res.metrics["e2_max_m"] = float(np.abs(res.traces["e2"]).max()) if n else 0.0
     veh, op = world.vehicle, world.operator
+    res.transitions = list(veh.transitions)
     sched = world.link.scheduler
     lost = sum(sched.count.lost_by_policy.get(k, 0) for k in ("forward/waves", "backward/waves"))
     corr = lambda c: getattr(c, "corrections", 0)  # noqa: E731 (plain channels have none)

@@ -167,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"wavedrive sim: --rrd {args.rrd}: {e}", file=sys.stderr)
             return 2
     if args.json:
-        print(json.dumps(m))
+        print(json.dumps({**m, "mode_changes": res.transitions}))
         return 0
     if args.scenario == "dlc":
         pl = m["plan"]
@@ -186,6 +186,7 @@ def run(args: argparse.Namespace) -> int:
               f"{_f(m['l1_path_m'])} m (lane 3), l2 {_f(m['l2_path_m'])} m (lane 5); from the lane centres l1 "
               f"{_f(m['l1_m'])} m, l2 {_f(m['l2_m'])} m; max |delta| {m['max_abs_delta_rad']:.2f} rad")
         print(f"  controller step t_E: median {m['tE_ms'] * 1000:.1f} us, p99 {m['tE_p99_ms'] * 1000:.1f} us; overruns {m['overruns']}")
+        _ending(m, res)
         return 0
     if track:
         print(f"track, {args.track_test} test, controller {m['controller']}, preset {m['preset']}, delay {m['delay']} / "
@@ -194,6 +195,7 @@ def run(args: argparse.Namespace) -> int:
               f"deviation from the centreline max {m['lat_dev_max_m']:.3f} m, RMS {m['lat_dev_rms_m']:.3f} m")
         print(f"  least wheel-to-border distance W_l {m['W_l_min_m']:.2f} m, W_r {m['W_r_min_m']:.2f} m; laps "
               f"{m['laps']:.2f}; {'a wheel left the lane' if m['left_track'] else 'stayed on the lane'}")
+        _ending(m, res)
         return 0
     unit, h = ("km/h", "h") if args.scenario == "longitudinal" else ("m", "l")
     key1, key2 = (f"{h}1_kmh", f"{h}2_kmh") if h == "h" else ("l1_m", "l2_m")
@@ -214,4 +216,13 @@ def run(args: argparse.Namespace) -> int:
     print(f"  loss {m['loss']} / {m['loss_back']} ({m['lost']} lost); passivity {m['passivity']}: "
           f"channel balance (with initial storage) min {e1:.3g} / {e2:.3g} J, {m['passivity_violations']} violations, "
           f"{m['passivity_corrections']} corrections dissipating {m['passivity_dissipated_J']:.3g} J")
+    _ending(m, res)
     return 0
+
+
+def _ending(m: dict, res) -> None:
+    """A run that did not end ARMED says how it ended and why (the vehicle's last mode change)."""
+    if m["mode_at_end"] != "ARMED" and res.transitions:
+        last = res.transitions[-1]
+        print(f"  ended {m['mode_at_end']}: {last['reason']} (at {last['t']:.2f} s on the vehicle's clock, "
+              f"the warm-up included)")

@@ -434,3 +434,22 @@ def test_exposed_or_bad_key_file_fails_at_startup_naming_it(tmp_path, child_env)
     bad.write_text("[safety]\nhold_s = 0.5\nbrake_after_s = 0.2\n")
     p = subprocess.run([*WAVEDRIVE, "vehicle", "--config", str(bad)], env=child_env, capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and str(bad) in p.stderr and "safety" in p.stderr and "brake_after_s" in p.stderr
+
+
+def test_a_simulated_run_that_ends_stopped_says_why(capsys):
+    """One of the three seeds in the 10,000-run Monte Carlo that ended STOPPED (README, Sweeps): a forward
+    wave's long GEV draw, delivered in order, left the watchdog without a wave for 320 ms."""
+    from wavedrive.common.tools.cli import main
+
+    args = ["sim", "lateral", "--speed", "60", "--delay", "gev", "--seed", "546265805"]
+    assert main([*args, "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert m["mode_at_end"] == "STOPPED"
+    assert [c["mode"] for c in m["mode_changes"]] == ["ARMED", "STOPPED"]
+    assert m["mode_changes"][-1]["reason"] == "link lost: no valid forward wave for 320 ms (limit 300 ms)"
+    assert main(args) == 0
+    assert "ended STOPPED: link lost: no valid forward wave for 320 ms" in capsys.readouterr().out
+    # a run that stays ARMED lists its arming only, and its text says nothing of an end
+    assert main(["sim", "lateral", "--speed", "60", "--duration", "3", "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert m["mode_at_end"] == "ARMED" and [c["mode"] for c in m["mode_changes"]] == ["ARMED"]
