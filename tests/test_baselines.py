@@ -347,10 +347,15 @@ def test_a_library_being_compiled_elsewhere_is_busy_only_when_asked_not_to_wait(
         fcntl.flock(holder, fcntl.LOCK_UN)
         t.join(10)
         assert got == ["locked"]
-    assert nmpc_codegen._wait
+    assert nmpc_codegen.waits()
     with nmpc_codegen.without_waiting():
-        assert not nmpc_codegen._wait
-    assert nmpc_codegen._wait
+        assert not nmpc_codegen.waits()
+        seen = []
+        t = threading.Thread(target=lambda: seen.append(nmpc_codegen.waits()))
+        t.start()
+        t.join()
+        assert seen == [True]  # another thread still waits
+    assert nmpc_codegen.waits()
 
 
 def test_a_worker_prepares_first_the_nmpc_problems_nobody_else_is_compiling():
@@ -360,8 +365,8 @@ def test_a_worker_prepares_first_the_nmpc_problems_nobody_else_is_compiling():
     calls = []
 
     def make(name):  # "nmpc" is being compiled by another worker: Busy when not waiting
-        calls.append((name, nmpc_codegen._wait))
-        if name == "nmpc" and not nmpc_codegen._wait:
+        calls.append((name, nmpc_codegen.waits()))
+        if name == "nmpc" and not nmpc_codegen.waits():
             raise nmpc_codegen.Busy("another process is compiling it")
 
     assert prepare_nmpc(("nmpc", "nmpc-sqp"), make) == ["nmpc-sqp", "nmpc"]

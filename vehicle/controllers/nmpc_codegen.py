@@ -29,13 +29,19 @@ import os
 import shutil
 import subprocess
 import tempfile
+import threading
 import warnings
 from collections.abc import Callable
 from pathlib import Path
 
 FLAGS = ("-O2", "-fPIC", "-shared")
 _memo: dict[str, Path | None] = {}
-_wait = True  # False inside `without_waiting`
+_no_wait = threading.local()  # .active: inside `without_waiting`, in this thread
+
+
+def waits() -> bool:
+    """Whether `library`, in this thread, waits for a library another process is compiling."""
+    return not getattr(_no_wait, "active", False)
 
 
 class Busy(Exception):
@@ -50,12 +56,12 @@ def without_waiting():
     A worker that prepares several problems at once takes one that nobody is compiling
     first (`wavedrive.netem.studies.experiments.prepare_worker`), so two workers on a cold
     cache compile two problems at once instead of one after the other."""
-    global _wait
-    before, _wait = _wait, False
+    before = getattr(_no_wait, "active", False)
+    _no_wait.active = True  # this thread only: another thread's controller still waits
     try:
         yield
     finally:
-        _wait = before
+        _no_wait.active = before
 
 
 def _lock(f, wait: bool) -> None:
@@ -134,7 +140,7 @@ def _compile(solver) -> Path:
         if lib.exists():
             return lib
         with open(out_dir / f"nmpc-{digest}.lock", "w") as lock:
-            _lock(lock, _wait)  # another process may be compiling the same library
+            _lock(lock, waits())  # another process may be compiling the same library
             if lib.exists():
                 return lib
             built = Path(tmp) / "nmpc.so"
