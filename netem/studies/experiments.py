@@ -293,7 +293,11 @@ def _clean(d: dict) -> dict:
 
 
 #: Per-run overhead [s]: the worker's scenario (a double lane change plans its path) and the simulator's set-up.
-RUN_OVERHEAD_S = 0.3
+#: Measured on one warm `experiment tables` run (its results.json: each run's CPU time less its periods' cost,
+#: `estimate_s` without this term): median 0.012 s over the 388 runs (0.008 a lane stop, 0.063 a double lane
+#: change), 0.039 s on average, the value that makes the runs' estimated CPU time their measured 164 s.
+#: It was 0.3 s, which put the tables' first estimate at 136 s for 87 s of simulations.
+RUN_OVERHEAD_S = 0.04
 
 
 def sim_seconds(job: dict) -> float:
