@@ -173,3 +173,13 @@ def test_a_real_operator_refuses_forged_and_replayed_telemetry(tmp_path, endpoin
     assert rej.get("unechoed", 0) >= 1  # the vehicle's messages before it heard an authenticated command
     assert s["back_msgs_received"] == 1 and s["state_msgs_received"] == 0, s  # only the authentic wave was used
     assert not any(e["mode"] == "ARMED" for e in s.get("events_seen", [])), s
+
+
+def test_a_reject_count_keeps_what_its_last_rejection_was_for():
+    rc = wire.RejectCounter()
+    rc.add("veh/back", wire.Rejected("unechoed", "first"))
+    rc.add("veh/back", wire.Rejected("unechoed", "second"))
+    rc.add("veh/state", wire.Rejected("too_old", "echoes an operator time 1500 ms old (limit 1000 ms)"))
+    assert rc.as_dict() == {"veh/back": {"unechoed": 2}, "veh/state": {"too_old": 1}}
+    assert rc.last_as_dict() == {"veh/back": {"unechoed": "second"},
+                                 "veh/state": {"too_old": "echoes an operator time 1500 ms old (limit 1000 ms)"}}

@@ -61,8 +61,8 @@ operator (`TelemetryVerifier`) checks the MAC, freshness on its own clock (the
 echo's age within the same adaptive limit: an old one is ``too_old``; none
 yet, ``unechoed``: what the vehicle sealed before it heard an authenticated
 forward wave, about one round trip of its messages at start-up: 51-52 backward
-waves and as many states at 500 ms each way, `wavedrive demo --delay const:500 --json`) and the sequence per vehicle session (``replay``,
-``out_of_order``); what it rejects it counts and never uses, so forged or
+waves and as many states at 500 ms each way, `wavedrive demo --delay const:500
+--json`) and the sequence per vehicle session (``replay``, ``out_of_order``); what it rejects it counts and never uses, so forged or
 replayed telemetry cannot move the HUD, the wave channel or the arming logic,
 and an operator with a key never arms over a link whose telemetry it cannot
 authenticate. A MAC-valid message still teaches the operator the vehicle's
@@ -357,13 +357,12 @@ class TelemetryVerifier:
             return self._reject("bad_mac", f"seq {env.seq}")
         self.session = env.session  # authentic: the session to bind commands to (see the module docstring)
         self.vehicle_t_ns = env.t_send_ns  # and a vehicle time to echo, so the vehicle finds them fresh
-        age = now_ns - env.echo_ns
-        if env.echo_ns:
-            self.freshness.observe(now_ns, age)
-        limit = self.freshness.limit_ns(now_ns)
         if env.echo_ns == 0:
             return self._reject("unechoed", "echoes no operator time yet: sealed before the vehicle heard an "
                                             "authenticated forward wave")
+        age = now_ns - env.echo_ns
+        self.freshness.observe(now_ns, age)
+        limit = self.freshness.limit_ns(now_ns)
         if age > limit or age < 0:
             return self._reject("too_old", f"echoes an operator time {age / 1e6:.0f} ms old (limit {limit / 1e6:.0f} ms)")
         return _sequenced(self, self._tracks.setdefault((env.session, stream), _Track()), env)
