@@ -142,6 +142,18 @@ def test_nmpc_ipopt_and_sqp_solve_the_same_problem():
     assert cmds[0].delta == pytest.approx(cmds[1].delta, rel=1e-4)
 
 
+def test_bench_controllers_splits_an_nmpc_step_into_evaluations_and_the_solvers_own_work():
+    from wavedrive.netem.studies.bench_controllers import bench
+
+    res = bench(steps=30, names=["lqr", "nmpc", "nmpc-sqp"])
+    assert "eval_us_median" not in res["lqr"]  # no solver, no split
+    for name in ("nmpc", "nmpc-sqp"):
+        r = res[name]
+        # every step evaluates the cost, its gradient and its Hessian at least once; the rest is the solver's
+        assert 0.0 < r["eval_us_median"] < r["median_us"], r
+        assert 0.0 < r["solver_own_us_median"] < r["median_us"], r
+
+
 def test_pid_gains_file_holds_the_zn_procedure_result():
     from wavedrive.netem.studies.tuning import ultimate, zn_pid
     from wavedrive.vehicle.controllers.pid import GAINS_FILE, load_gains

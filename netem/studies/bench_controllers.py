@@ -5,7 +5,10 @@ run (lane change, then the 8° bank), recorded once and replayed to every
 controller in turn from a fresh state, in this process, one controller at a
 time. Each step is timed with ``time.perf_counter_ns``; the first 20 steps
 (warm-up: caches, first solver calls) are dropped. The tables' t_E is this
-median.
+median. For the NMPC controllers a step also splits into the time the solver spent
+evaluating the problem's functions (``eval_us_median``, from CasADi's stats, see
+`wavedrive.vehicle.controllers.nmpc.NmpcState`) and the rest, the solver's own work
+(``solver_own_us_median``: the median over steps of the step's time less its evaluations).
 """
 
 from __future__ import annotations
@@ -57,14 +60,21 @@ def bench(steps: int = 2000, names: list[str] | None = None, warmup: int = 20) -
         st = ctl.init_state()
         n = len(pairs)
         us = np.empty(steps + warmup)
+        evals = np.empty(steps + warmup) if hasattr(st, "eval_us") else None
         # Replay in order from the start (a controller's warm start must follow a continuous trajectory).
         for i in range(steps + warmup):
             ref, meas = pairs[i % n]
             t0 = clock()
             st, _ = ctl.step(st, ref, meas)
             us[i] = (clock() - t0) / 1000.0
+            if evals is not None:
+                evals[i] = st.eval_us
         us = us[warmup:]
         out[name] = {"median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)), "steps": steps}
+        if evals is not None:  # a solver's step: the problem's evaluations and the rest, the solver's own work
+            evals = evals[warmup:]
+            out[name]["eval_us_median"] = float(np.median(evals))
+            out[name]["solver_own_us_median"] = float(np.median(us - evals))
     base = out["rbfn"]["median_us"]
     for v in out.values():
         v["ratio_to_rbfn"] = v["median_us"] / base
@@ -93,5 +103,7 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(res))
         return 0
     for name, r in res.items():
-        print(f"{name:>9}: median {r['median_us']:9.1f} us  p99 {r['p99_us']:9.1f} us  x{r['ratio_to_rbfn']:.2f} RBFN")
+        split = (f"  (evaluations {r['eval_us_median']:.1f} us, the solver's own work {r['solver_own_us_median']:.1f} us)"
+                 if "eval_us_median" in r else "")
+        print(f"{name:>9}: median {r['median_us']:9.1f} us  p99 {r['p99_us']:9.1f} us  x{r['ratio_to_rbfn']:.2f} RBFN{split}")
     return 0

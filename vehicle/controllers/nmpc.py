@@ -166,7 +166,12 @@ _solvers: dict[str, object] = {}  # one CasADi solver per problem and options in
 
 
 class NmpcState:
-    __slots__ = ("z", "lam_x", "lam_g", "status", "iters", "fails")
+    """The warm start and the last solve's outcome. ``eval_us``: of the last solve's wall time, the
+    part spent evaluating the problem's functions (cost, gradient, Hessian: CasADi's ``t_wall_nlp_*``
+    stats), so a step's time splits into the problem's evaluations and the solver's own work
+    (`wavedrive bench controllers` reports both)."""
+
+    __slots__ = ("z", "lam_x", "lam_g", "status", "iters", "fails", "eval_us")
 
     def __init__(self, z0: np.ndarray) -> None:
         self.z = z0
@@ -175,6 +180,7 @@ class NmpcState:
         self.status = ""
         self.iters = 0
         self.fails = 0
+        self.eval_us = 0.0
 
 
 class NmpcController:
@@ -274,6 +280,7 @@ class NmpcController:
         st = self.solver.stats()
         state.status = st.get("return_status", "")
         state.iters = int(st.get("iter_count", 0))
+        state.eval_us = 1e6 * sum(v for k, v in st.items() if k.startswith("t_wall_nlp_"))
         z = np.asarray(sol["x"]).ravel()
         if not np.all(np.isfinite(z)):
             state.fails += 1
