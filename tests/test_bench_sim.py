@@ -1,6 +1,8 @@
 """`wavedrive bench sim`: the same-run reference baseline, the profile, the call-cost comparison."""
 
 import math
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -56,3 +58,33 @@ def test_interpreter_work_is_the_same_on_every_run():
         # ~135 calls of C functions (numba's kernels, math, builtins), 5 of them min/max (`--interp`); more than
         # 10 would mean the builtins (~250 ns a call on 3.11) came back into the period's code
         assert 20 < w["c_calls_per_period"] < 2000 and 0 <= w["min_max_calls_per_period"] <= 10, w
+
+
+def test_compile_probe_covers_the_periods_modules_and_runs_the_copies_it_makes(tmp_path):
+    """`wavedrive bench compile`'s module list names files that exist and every file `bench sim
+    --profile` charges a period's time to; its copy of the package is what a child imports."""
+    from wavedrive.netem.studies import bench_compile
+
+    root = bench_compile.package_root()
+    assert all((root / m).is_file() for m in bench_compile.PERIOD_MODULES)
+    files = {m for _, marks in bench_sim._COMPONENTS for m in marks if m.endswith(".py")}
+    listed = set(bench_compile.PERIOD_MODULES) | set(bench_compile.NOT_COMPILED)
+    assert files <= listed, files - listed
+    bench_compile.copy_package(tmp_path)
+    where = bench_compile.loaded_from(tmp_path)
+    assert set(where) == {"wavedrive." + m[:-3].replace("/", ".") for m in bench_compile.PERIOD_MODULES}
+    assert all(Path(f).resolve().is_relative_to(tmp_path.resolve()) and f.endswith(".py") for f in where.values()), where
+
+
+def test_compile_probe_without_cython_says_how_to_get_it(monkeypatch, capsys):
+    import argparse
+
+    from wavedrive.netem.studies import bench_compile
+
+    monkeypatch.setitem(sys.modules, "Cython", None)  # import Cython raises ImportError
+    p = argparse.ArgumentParser()
+    bench_compile.add_arguments(p)
+    assert bench_compile.run(p.parse_args([])) == 2
+    assert "pip install cython" in capsys.readouterr().err
+    assert bench_compile.run(p.parse_args(["--rounds", "0"])) == 2
+    assert "--rounds and --repeat must be >= 1, got 0" in capsys.readouterr().err

@@ -34,6 +34,8 @@ COMMANDS: dict[str, tuple[object, str]] = {
     "bench": (
         {
             "sim": ("wavedrive.netem.studies.bench_sim", "simulator speed and RBFN controller step time"),
+            "compile": ("wavedrive.netem.studies.bench_compile", "the simulator's period with its Python compiled by Cython "
+                                                                 "against the same source interpreted (needs Cython)"),
             "transport": ("wavedrive.netem.studies.bench_transport", "control latency, camera latency, loop jitter, RSS over Zenoh"),
             "netem": ("wavedrive.netem.studies.bench_netem", "netem fidelity: scheduled vs realized delay, KS test against the GEV, with "
                                                              "waves and camera flowing"),
