@@ -655,3 +655,89 @@ def ekf_finite(x, P):
             t += P[i, j]
     return math.isfinite(s + t)
 
+
+
+# --------------------------------------------------------------------------- bound-constrained Newton
+@_inline
+def _cholesky_solve(A, b, n, out):
+    """out = A⁻¹ b by Cholesky for the leading n x n block of A (overwritten by its factor); False if A
+    is not positive definite (a pivot at most 1e-14 of the largest diagonal entry)."""
+    scale = 0.0
+    for i in range(n):
+        if abs(A[i, i]) > scale:
+            scale = abs(A[i, i])
+    floor = 1e-14 * scale if scale > 0.0 else 1e-300
+    for j in range(n):
+        s = A[j, j]
+        for m in range(j):
+            s -= A[j, m] * A[j, m]
+        if not s > floor:
+            return False
+        A[j, j] = math.sqrt(s)
+        for i in range(j + 1, n):
+            t = A[i, j]
+            for m in range(j):
+                t -= A[i, m] * A[j, m]
+            A[i, j] = t / A[j, j]
+    for i in range(n):  # L y = b
+        t = b[i]
+        for m in range(i):
+            t -= A[i, m] * out[m]
+        out[i] = t / A[i, i]
+    for i in range(n - 1, -1, -1):  # Lᵀ x = y
+        t = out[i]
+        for m in range(i + 1, n):
+            t -= A[m, i] * out[m]
+        out[i] = t / A[i, i]
+    return True
+
+
+@_kernel("boolean(float64[:, ::1], float64[::1], float64[::1], float64[::1], float64[::1], float64, float64[::1])")
+def box_newton_direction(H, g, z, lb, ub, pg_max, d):
+    """The projected Newton direction d at z for min f over [lb, ub] (`wavedrive.vehicle.controllers.box_newton`):
+    the variables at a bound (within min(pg_max, 1e-6)) with the gradient g pushing outward step
+    down the gradient; the free ones take the Newton step on H's free block, shifted to positive
+    definite first when it is not (by its Gershgorin bound: then its least eigenvalue is at least
+    1e-8 of its scale). Returns whether the block needed the shift."""
+    n = z.shape[0]
+    eps = pg_max if pg_max < 1e-6 else 1e-6
+    free = np.empty(n, np.int64)
+    nf = 0
+    for i in range(n):
+        d[i] = -g[i]
+        if not ((z[i] <= lb[i] + eps and g[i] > 0.0) or (z[i] >= ub[i] - eps and g[i] < 0.0)):
+            free[nf] = i
+            nf += 1
+    if nf == 0:
+        return False
+    A = np.empty((nf, nf))
+    b = np.empty(nf)
+    x = np.empty(nf)
+    for a in range(nf):
+        b[a] = g[free[a]]
+        for c in range(nf):
+            A[a, c] = H[free[a], free[c]]
+    shifted = False
+    if not _cholesky_solve(A, b, nf, x):
+        shifted = True
+        low, scale = np.inf, 0.0  # Gershgorin: every eigenvalue is at least min_i (H_ii - sum_j |H_ij|)
+        for a in range(nf):
+            r = 0.0
+            for c in range(nf):
+                if c != a:
+                    r += abs(H[free[a], free[c]])
+            h = H[free[a], free[a]]
+            if h - r < low:
+                low = h - r
+            if abs(h) + r > scale:
+                scale = abs(h) + r
+        shift = 1e-8 * (scale if scale > 1.0 else 1.0) - (low if low < 0.0 else 0.0)
+        for a in range(nf):
+            for c in range(nf):
+                A[a, c] = H[free[a], free[c]] + (shift if a == c else 0.0)
+        if not _cholesky_solve(A, b, nf, x):  # rounding at the margin: the gradient's descent, unscaled
+            for a in range(nf):
+                x[a] = b[a]
+    for a in range(nf):
+        d[free[a]] = -x[a]
+    return shifted

@@ -11,6 +11,9 @@ median and p99 over the run, the table's t_E column comes from `bench controller
 instead) for both, and the largest change of any metric the tables print for that
 run, absolute and relative to the previous value. The summary line gives the solver's
 CPU time per step over all its runs, before and after, and the largest changes.
+``--newton`` instead pairs each IPOPT run (the current options) with the same run solved
+by projected Newton (`wavedrive.vehicle.controllers.box_newton`, the ``nmpc-newton``
+controller): the same problem, another solver.
 
 The simulator's runs apply every command (``hold_on_overrun=False``), so each is a
 pure function of its seed and the options: a metric that moved, moved because of
@@ -43,14 +46,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ipopt-options", default=None, metavar="JSON",
                    help="options merged onto IPOPT_OPTS for the 'current' runs (e.g. '{\"ipopt.tol\": 1e-4}')")
     p.add_argument("--sqp-options", default=None, metavar="JSON", help="the same for SQP_OPTS")
+    p.add_argument("--newton", action="store_true",
+                   help="compare the IPOPT runs (current options) with the same runs solved by projected Newton "
+                        "(solver 'newton', the nmpc-newton controller) instead")
     from wavedrive.netem.studies.executors import add_executor_argument
 
     add_executor_argument(p)
 
 
-def jobs(quick: bool = False, ipopt: dict | None = None, sqp: dict | None = None) -> list[dict]:
+def jobs(quick: bool = False, ipopt: dict | None = None, sqp: dict | None = None, newton: bool = False) -> list[dict]:
     """The tables' NMPC jobs, each twice: ``variant`` "previous" (the V1 options) and "current"
-    (the current options, with ``ipopt`` / ``sqp`` merged onto them when given)."""
+    (the current options, with ``ipopt`` / ``sqp`` merged onto them when given). ``newton``: the
+    IPOPT jobs only, "previous" with the current options and "current" solved by projected Newton."""
     from wavedrive.netem.studies.experiments import _plan
     from wavedrive.vehicle.controllers.nmpc import IPOPT_OPTS, IPOPT_OPTS_V1, SQP_OPTS, SQP_OPTS_V1
 
@@ -61,6 +68,11 @@ def jobs(quick: bool = False, ipopt: dict | None = None, sqp: dict | None = None
         if quick and j["speed"] not in (60.0, 100.0):
             continue
         j = {**j, "figure": False}
+        if newton:
+            if j["controller"] == "nmpc":
+                out.append({**j, "variant": "previous"})
+                out.append({**j, "variant": "current", "controller_options": {"solver": "newton"}})
+            continue
         old = IPOPT_OPTS_V1 if j["controller"] == "nmpc" else SQP_OPTS_V1
         out.append({**j, "variant": "previous", "controller_options": {"solver_options": old}})
         extra = ipopt if j["controller"] == "nmpc" else sqp
@@ -135,13 +147,19 @@ def run(args: argparse.Namespace) -> int:
         if extra[name] is not None and not isinstance(extra[name], dict):
             print(f"wavedrive bench nmpc: --{name.replace('_', '-')}: expected a JSON object, got {text!r}", file=sys.stderr)
             return 2
-    js = jobs(args.quick, extra["ipopt_options"], extra["sqp_options"])
+    if args.newton and (extra["ipopt_options"] or extra["sqp_options"]):
+        print("wavedrive bench nmpc: --newton compares the current IPOPT options with Newton; it takes no "
+              "--ipopt-options or --sqp-options", file=sys.stderr)
+        return 2
+    js = jobs(args.quick, extra["ipopt_options"], extra["sqp_options"], newton=args.newton)
     order = longest_first(js, estimate_s)
     results = run_study(spec, run_job, [js[i] for i in order], initializer=prepare_worker)
     out = compare(results)
     if args.json:
         print(json.dumps(out))
         return 0
+    if args.newton:
+        print("previous: IPOPT (IPOPT_OPTS); current: projected Newton (solver 'newton')")
     print(f"{'run':<34} {'step median / p99 (ms CPU)':>28} {'run CPU (s)':>15}  largest metric change")
     print(f"{'':<34} {'previous':>13} {'current':>14} {'prev':>7} {'now':>7}")
     for r in sorted(out["runs"], key=lambda r: (r["controller"], r["table"], r["convention"], r["speed"])):

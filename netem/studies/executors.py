@@ -129,8 +129,10 @@ def open_executor(spec: ExecutorSpec, initializer: Callable[[], None] | None = N
 #: direct teleoperation 91 µs a period).
 SIM_PERIOD_US = 108.0
 #: The controller's share of a period [µs] (the runs above; NMPC: its median step, `wavedrive bench
-#: controllers`, compiled to C); direct teleoperation has no controller, wave channel or trajectory module.
-CONTROLLER_US = {"rbfn": 7.0, "pid": 1.0, "lqr": 3.0, "mpc": 114.0, "nmpc": 1900.0, "nmpc-sqp": 700.0, "direct": -17.0}
+#: controllers`, compiled to C; nmpc-newton: 280-368 µs in three of those); direct teleoperation has no
+#: controller, wave channel or trajectory module.
+CONTROLLER_US = {"rbfn": 7.0, "pid": 1.0, "lqr": 3.0, "mpc": 114.0, "nmpc": 1900.0, "nmpc-sqp": 700.0, "nmpc-newton": 350.0,
+                 "direct": -17.0}
 
 
 def run_cost(controller: str, duration_s: float) -> float:

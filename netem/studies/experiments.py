@@ -398,11 +398,11 @@ def _one_blas_thread(on: bool = True):
 
 def bench_estimate_s(steps: int) -> float:
     """The controller bench's expected wall time [s] (`bench_controllers.bench`): its recorded
-    40 s RBFN run, then ``steps`` steps of every controller (`executors.CONTROLLER_US`)."""
+    40 s RBFN run, then ``steps`` steps of every controller of the tables (`CONTROLLERS`, `executors.CONTROLLER_US`)."""
     from wavedrive.netem.studies.executors import CONTROLLER_US, run_cost
 
     return RUN_OVERHEAD_S + run_cost("rbfn", 40.0) * 1e-6 + steps * sum(
-        max(0.0, v) for k, v in CONTROLLER_US.items() if k != "direct") * 1e-6
+        max(0.0, CONTROLLER_US[k]) for k in CONTROLLERS) * 1e-6
 
 
 def run_key(job: dict) -> str:
@@ -446,7 +446,7 @@ def run_item(item: dict) -> dict:
         from wavedrive.netem.studies.bench_controllers import bench
 
         t0, m0 = time.perf_counter(), time.monotonic()
-        res = bench(steps=item["steps"])
+        res = bench(steps=item["steps"], names=list(CONTROLLERS))
         wall = time.perf_counter() - t0
         return {"bench": res, "wall_s": wall, "worker": os.getpid(), "span": [m0, m0 + wall]}
     if kind == "figures":
@@ -545,7 +545,7 @@ def run_all(quick: bool = False, workers: int = 2, log=print, bench_steps: int |
         from wavedrive.netem.studies.bench_controllers import bench
 
         tb = time.perf_counter()
-        bench_res = bench(steps=bench_n)
+        bench_res = bench(steps=bench_n, names=list(CONTROLLERS))
         bench_s = time.perf_counter() - tb
     else:
         log(f"simulations and the controller bench done in {sims_s:.0f} s (estimated {total_est:.0f} s)")

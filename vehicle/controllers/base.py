@@ -68,6 +68,7 @@ REGISTRY: dict[str, str] = {
     "mpc": "wavedrive.vehicle.controllers.mpc:MpcController",
     "nmpc": "wavedrive.vehicle.controllers.nmpc:NmpcController",
     "nmpc-sqp": "wavedrive.vehicle.controllers.nmpc:NmpcSqpController",
+    "nmpc-newton": "wavedrive.vehicle.controllers.nmpc:NmpcNewtonController",
 }
 
 

@@ -162,6 +162,9 @@ SQP_OPTS_V1 = {"qpsol": "qrqp", "qpsol_options": {"print_iter": False, "print_he
 #: Measured by `wavedrive bench nmpc` (its docstring has the numbers).
 IPOPT_OPTS = {**IPOPT_OPTS_V1, "calc_lam_p": False, "ipopt.mu_strategy": "adaptive"}
 SQP_OPTS = {**SQP_OPTS_V1, "calc_lam_p": False}
+#: The projected Newton solver's stopping tolerance on |z - P(z - ∇f)|∞ (z: the decision
+#: variables scaled to O(1), as IPOPT's ``tol`` 1e-6 is on its scaled optimality error).
+NEWTON_TOL = 1e-6
 _solvers: dict[str, object] = {}  # one CasADi solver per problem and options in a process (see NmpcController)
 
 
@@ -171,7 +174,7 @@ class NmpcState:
     stats), so a step's time splits into the problem's evaluations and the solver's own work
     (`wavedrive bench controllers` reports both)."""
 
-    __slots__ = ("z", "lam_x", "lam_g", "status", "iters", "fails", "eval_us")
+    __slots__ = ("z", "lam_x", "lam_g", "status", "iters", "fails", "eval_us", "H")
 
     def __init__(self, z0: np.ndarray) -> None:
         self.z = z0
@@ -181,6 +184,7 @@ class NmpcState:
         self.iters = 0
         self.fails = 0
         self.eval_us = 0.0
+        self.H = None  # the newton solver's Hessian, kept from step to step (`box_newton.BoxNewton.solve`)
 
 
 class NmpcController:
@@ -196,11 +200,16 @@ class NmpcController:
 
         if not (1 <= Nc <= N):
             raise ValueError(f"NMPC needs 1 <= Nc <= N, got N={N}, Nc={Nc}")
-        if solver not in ("ipopt", "sqp"):
-            raise ValueError(f"NMPC solver must be 'ipopt' or 'sqp', got {solver!r}")
+        if solver not in ("ipopt", "sqp", "newton"):
+            raise ValueError(f"NMPC solver must be 'ipopt', 'sqp' or 'newton', got {solver!r}")
         self.p, self.dt, self.N, self.Nc, self.Ts, self.solver_name = params, dt, N, Nc, pred_dt, solver
-        if solver == "sqp":
-            self.name = "nmpc-sqp"
+        if solver != "ipopt":
+            self.name = f"nmpc-{solver}"
+        newton = solver == "newton"
+        if newton:  # the IPOPT problem's functions (its compiled library, shared), solved by `BoxNewton`
+            if solver_options is not None:
+                raise ValueError("the newton solver takes no solver_options")
+            solver = "ipopt"
         p = params
         w = weights or default_weights(p)
         Ql, Rl, Qo, Ro = w.Q_lat(), w.R_lat(), w.Q_long(), w.R_long(p)
@@ -238,6 +247,11 @@ class NmpcController:
         self.lbz = np.tile([p.F_min / self.F_s, -p.delta_max], Nc)
         self.ubz = np.tile([p.F_max / self.F_s, p.delta_max], Nc)
         self._prm = np.empty(7 + 8 * N)
+        self.newton = None
+        if newton:
+            from wavedrive.vehicle.controllers.box_newton import BoxNewton
+
+            self.newton = BoxNewton(self.solver, self.lbz, self.ubz, lib, tol=NEWTON_TOL)
 
     def init_state(self) -> NmpcState:
         return NmpcState(np.zeros(2 * self.Nc))
@@ -276,6 +290,19 @@ class NmpcController:
         if not np.all(np.isfinite(prm)):
             return state, Command(0.0, 0.0)
         z0 = np.clip(state.z, self.lbz, self.ubz)
+        if self.newton is not None:
+            z, state.iters, ok = self.newton.solve(z0, prm, state.H)
+            state.eval_us, state.H = self.newton.eval_us, self.newton.H
+            state.status = "Solve_Succeeded" if ok else "Not_Converged"
+            if not np.all(np.isfinite(z)):
+                state.fails += 1
+                z = z0
+            elif not ok:
+                state.fails += 1
+            if not ok:
+                state.H = None  # the next step starts from the Hessian at its own start
+            state.z = z
+            return state, saturate(p, self.F_s * float(z[0]), float(z[1]))
         sol = self.solver(x0=z0, p=prm, lbx=self.lbz, ubx=self.ubz, lam_x0=state.lam_x)
         st = self.solver.stats()
         state.status = st.get("return_status", "")
@@ -296,4 +323,10 @@ class NmpcController:
 def NmpcSqpController(params: VehicleParams, dt: float = 0.02, **kw) -> NmpcController:
     """The same NMPC problem solved by SQP (sqpmethod + qrqp)."""
     kw.setdefault("solver", "sqp")
+    return NmpcController(params, dt, **kw)
+
+
+def NmpcNewtonController(params: VehicleParams, dt: float = 0.02, **kw) -> NmpcController:
+    """The same NMPC problem solved by projected Newton (`box_newton.BoxNewton`): bounds are its only constraints."""
+    kw.setdefault("solver", "newton")
     return NmpcController(params, dt, **kw)
