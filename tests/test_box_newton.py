@@ -130,6 +130,14 @@ def test_newton_takes_no_solver_options():
         NmpcController(FULL, 0.02, solver="bfgs")
 
 
+def test_a_problem_with_constraints_is_refused():
+    z = ca.SX.sym("z", 2)
+    solver = ca.nlpsol("c", "ipopt", {"x": z, "f": z[0] ** 2 + z[1] ** 2, "g": z[0] + z[1]},
+                       {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"})
+    with pytest.raises(ValueError, match="bounds only; this one has 1 constraints"):
+        BoxNewton(solver, np.zeros(2), np.ones(2))
+
+
 def test_bench_nmpc_newton_pairs_each_ipopt_run_with_its_newton_run():
     from wavedrive.netem.studies.bench_nmpc import _key, jobs
 

@@ -21,8 +21,8 @@ convergence test is the same either way; only the number of iterations changes.
 
 The problem's functions are CasADi's, evaluated either through a compiled library
 (the C that `nmpc_codegen` builds for the IPOPT problem: ``nlp_f``, ``nlp_grad_f``,
-``nlp_hess_l``, called through ctypes, about a microsecond a call) or, without one, as
-CasADi Function objects (tens of µs a call from Python).
+``nlp_hess_l``, called through ctypes) or, without one, as CasADi Function objects, whose
+call from Python costs more (`wavedrive bench sim --casadi` times both paths).
 """
 
 from __future__ import annotations
@@ -102,6 +102,8 @@ class BoxNewton:
         self.lb, self.ub = np.asarray(lb, float), np.asarray(ub, float)
         self.n = self.lb.size
         self.tol, self.max_iter = tol, max_iter
+        if solver.size1_out("g") != 0:
+            raise ValueError(f"BoxNewton solves problems with bounds only; this one has {solver.size1_out('g')} constraints")
         fh = solver.get_function("nlp_hess_l")
         sp = fh.sparsity_out(0)
         rows, colind = np.asarray(sp.row()), np.asarray(sp.colind())
