@@ -62,8 +62,9 @@ echo's age within the same adaptive limit: an old one is ``too_old``; none
 yet, ``unechoed``: what the vehicle sealed before it heard an authenticated
 forward wave, about one round trip of its messages at start-up: 51-52 backward
 waves and as many states at 500 ms each way, `wavedrive demo --delay const:500
---json`) and the sequence per vehicle session (``replay``, ``out_of_order``); what it rejects it counts and never uses, so forged or
-replayed telemetry cannot move the HUD, the wave channel or the arming logic,
+--json`) and the sequence per vehicle session (``replay``, ``out_of_order``);
+what it rejects it counts and never uses, so forged or replayed telemetry
+cannot move the HUD, the wave channel or the arming logic,
 and an operator with a key never arms over a link whose telemetry it cannot
 authenticate. A MAC-valid message still teaches the operator the vehicle's
 current session (the newest it has seen) even when stale, so that its forward

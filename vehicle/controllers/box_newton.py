@@ -95,12 +95,11 @@ class BoxNewton:
     """
 
     def __init__(self, solver, lb: np.ndarray, ub: np.ndarray, lib: Path | None = None, tol: float = 1e-6,
-                 max_iter: int = 30, keep_hessian: bool = True) -> None:
-        self.keep_hessian = keep_hessian
-        self.calls = {"f": 0, "grad": 0, "hess": 0}  # evaluations since made
+                 max_iter: int = 30) -> None:
         self.shifted = 0  # directions whose Hessian block had to be shifted to positive definite
         self.lb, self.ub = np.asarray(lb, float), np.asarray(ub, float)
         self.n = self.lb.size
+        self._d = np.empty(self.n)  # the direction's buffer (a solve uses one direction at a time)
         self.tol, self.max_iter = tol, max_iter
         if solver.size1_out("g") != 0:
             raise ValueError(f"BoxNewton solves problems with bounds only; this one has {solver.size1_out('g')} constraints")
@@ -138,7 +137,6 @@ class BoxNewton:
             self._p = p
 
     def _fval(self, z: np.ndarray) -> float:
-        self.calls["f"] += 1
         if self._lib is not None:
             self._f.ins[0][:] = z
             self._f()
@@ -146,7 +144,6 @@ class BoxNewton:
         return float(self._cf(z, self._p))
 
     def _grad(self, z: np.ndarray) -> tuple[float, np.ndarray]:
-        self.calls["grad"] += 1
         if self._lib is not None:
             self._g.ins[0][:] = z
             self._g()
@@ -155,7 +152,6 @@ class BoxNewton:
         return float(f), np.asarray(g, float).ravel()
 
     def _hess(self, z: np.ndarray) -> np.ndarray:
-        self.calls["hess"] += 1
         if self._lib is not None:
             self._h.ins[0][:] = z
             self._h()
@@ -173,7 +169,7 @@ class BoxNewton:
 
     def _direction(self, H: np.ndarray, g: np.ndarray, z: np.ndarray, pg_max: float) -> np.ndarray:
         """The projected Newton direction at z (`wavedrive.common.kernels.box_newton_direction`)."""
-        d = np.empty(self.n)
+        d = self._d
         if box_newton_direction(H, g, z, self.lb, self.ub, pg_max, d):
             self.shifted += 1
         return d
@@ -191,7 +187,7 @@ class BoxNewton:
         z = np.minimum(np.maximum(z0, lb), ub)
         it = 0
         converged = False
-        H, pg_last = (H0 if self.keep_hessian else None), np.inf
+        H, pg_last = H0, np.inf
         while True:
             t0 = clock()
             fz, g = self._grad(z)
@@ -202,7 +198,7 @@ class BoxNewton:
                 break
             if it == self.max_iter:
                 break
-            if H is not None and (pg_max > 0.1 * pg_last or not self.keep_hessian):
+            if H is not None and pg_max > 0.1 * pg_last:
                 H = None  # the kept Hessian gains less than a digit an iteration: a new one
             pg_last = pg_max
             it += 1

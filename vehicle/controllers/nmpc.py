@@ -290,32 +290,26 @@ class NmpcController:
         if not np.all(np.isfinite(prm)):
             return state, Command(0.0, 0.0)
         z0 = np.clip(state.z, self.lbz, self.ubz)
+        lam = None
         if self.newton is not None:
             z, state.iters, ok = self.newton.solve(z0, prm, state.H)
             state.eval_us, state.H = self.newton.eval_us, self.newton.H
             state.status = "Solve_Succeeded" if ok else "Not_Converged"
-            if not np.all(np.isfinite(z)):
-                state.fails += 1
-                z = z0
-            elif not ok:
-                state.fails += 1
-            if not ok:
-                state.H = None  # the next step starts from the Hessian at its own start
-            state.z = z
-            return state, saturate(p, self.F_s * float(z[0]), float(z[1]))
-        sol = self.solver(x0=z0, p=prm, lbx=self.lbz, ubx=self.ubz, lam_x0=state.lam_x)
-        st = self.solver.stats()
-        state.status = st.get("return_status", "")
-        state.iters = int(st.get("iter_count", 0))
-        state.eval_us = 1e6 * sum(v for k, v in st.items() if k.startswith("t_wall_nlp_"))
-        z = np.asarray(sol["x"]).ravel()
-        if not np.all(np.isfinite(z)):
-            state.fails += 1
-            z = z0
         else:
-            state.lam_x = np.asarray(sol["lam_x"]).ravel()
-            if not st.get("success", False):
-                state.fails += 1
+            sol = self.solver(x0=z0, p=prm, lbx=self.lbz, ubx=self.ubz, lam_x0=state.lam_x)
+            st = self.solver.stats()
+            state.status = st.get("return_status", "")
+            state.iters = int(st.get("iter_count", 0))
+            state.eval_us = 1e6 * sum(v for k, v in st.items() if k.startswith("t_wall_nlp_"))
+            z, lam, ok = np.asarray(sol["x"]).ravel(), sol["lam_x"], bool(st.get("success", False))
+        if not np.all(np.isfinite(z)):
+            ok = False
+            z = z0
+        elif lam is not None:
+            state.lam_x = np.asarray(lam).ravel()
+        if not ok:
+            state.fails += 1
+            state.H = None  # newton: the next step starts from the Hessian at its own start
         state.z = z
         return state, saturate(p, self.F_s * float(z[0]), float(z[1]))
 
