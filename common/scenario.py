@@ -155,7 +155,7 @@ DLC_DRIVER = MappingProxyType({"T_p": 0.4, "ff_lead": 0.2})
 #: dlc-driver --with NAME --leads 0,0.05,0.1,0.15,0.2,0.25 --previews 0.4 --seeds 1`` (fewest cones
 #: touched at 80 and 100 km/h in both conventions, then the largest worst clearance); the RBFN's is
 #: DLC_DRIVER's (its own sweep, all previews and seeds 0-2).
-DLC_LEAD_S = MappingProxyType({"rbfn": 0.2, "pid": 0.25, "lqr": 0.1, "mpc": 0.15, "nmpc": 0.1, "nmpc-sqp": 0.1,
+DLC_LEAD_S = MappingProxyType({"rbfn": 0.2, "pid": 0.25, "lqr": 0.1, "mpc": 0.15, "nmpc": 0.1, "nmpc-ipopt": 0.1, "nmpc-sqp": 0.1,
                                "direct": 0.2})
 
 

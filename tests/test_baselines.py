@@ -18,7 +18,7 @@ from wavedrive.netem.sim import simulate
 from wavedrive.vehicle.controllers import make, names
 
 FULL = preset("full")
-ALL = ["rbfn", "pid", "lqr", "mpc", "nmpc", "nmpc-sqp"]
+ALL = ["rbfn", "pid", "lqr", "mpc", "nmpc", "nmpc-ipopt", "nmpc-sqp"]
 
 
 def test_every_baseline_is_registered():
@@ -127,27 +127,28 @@ def test_runs_are_deterministic_under_their_seed(name):
     assert not np.array_equal(a.traces["Y"], c.traces["Y"])  # the seed does reach the delays
 
 
-def test_nmpc_ipopt_and_sqp_solve_the_same_problem():
+def test_nmpc_newton_ipopt_and_sqp_solve_the_same_problem():
     ref = Reference(X_d=0.0, Y_d=0.0, psi_d=0.0, v_d=20.0, v_xd=20.0)
     meas = Measurement(X=0.3, Y=0.05, psi=0.01, vx=20.1, vy=0.02, r=0.01)
     cmds = []
-    for name in ("nmpc", "nmpc-sqp"):
+    for name in ("nmpc", "nmpc-ipopt", "nmpc-sqp"):
         ctl = make(name, FULL, 0.02)
         st = ctl.init_state()
         for _ in range(3):
             st, c = ctl.step(st, ref, meas)
         cmds.append(c)
         assert st.status == "Solve_Succeeded"  # warm-started (a cold first SQP step may hit its iteration cap)
-    assert cmds[0].F == pytest.approx(cmds[1].F, rel=1e-4)
-    assert cmds[0].delta == pytest.approx(cmds[1].delta, rel=1e-4)
+    for c in cmds[1:]:
+        assert c.F == pytest.approx(cmds[0].F, rel=1e-4)
+        assert c.delta == pytest.approx(cmds[0].delta, rel=1e-4)
 
 
 def test_bench_controllers_splits_an_nmpc_step_into_evaluations_and_the_solvers_own_work():
     from wavedrive.netem.studies.bench_controllers import bench
 
-    res = bench(steps=30, names=["lqr", "nmpc", "nmpc-sqp"])
+    res = bench(steps=30, names=["lqr", "nmpc", "nmpc-ipopt", "nmpc-sqp"])
     assert "eval_us_median" not in res["lqr"]  # no solver, no split
-    for name in ("nmpc", "nmpc-sqp"):
+    for name in ("nmpc", "nmpc-ipopt", "nmpc-sqp"):
         r = res[name]
         # every step evaluates the cost, its gradient and its Hessian at least once; the rest is the solver's
         assert 0.0 < r["eval_us_median"] < r["median_us"], r
@@ -312,7 +313,7 @@ def check_against_the_committed_summary(doc: dict) -> None:
         _same(r["metrics"], want, k)
 
 
-@pytest.mark.parametrize("solver", ["ipopt", "sqp"])
+@pytest.mark.parametrize("solver", ["newton", "ipopt", "sqp"])
 def test_compiled_nmpc_drives_as_the_virtual_machine_does(solver):
     """The compiled problem (nmpc_codegen.py) is the same problem: closed-loop traces agree to rounding.
 
@@ -325,7 +326,7 @@ def test_compiled_nmpc_drives_as_the_virtual_machine_does(solver):
 
     if not nmpc_codegen.enabled():
         pytest.skip("no C compiler on this machine (or WAVEDRIVE_NMPC_CODEGEN=0): only the VM backend exists")
-    name = "nmpc" if solver == "ipopt" else "nmpc-sqp"
+    name = "nmpc" if solver == "newton" else f"nmpc-{solver}"
     assert NmpcController(FULL, solver=solver).backend == "compiled"
     runs = [simulate(S.lateral(60.0, duration=3.0), controller=name, seed=0, hold_on_overrun=False,
                      controller_options={"codegen": cg}) for cg in (False, True)]

@@ -1,4 +1,4 @@
-"""The projected Newton solver (vehicle/controllers/box_newton.py) and the `nmpc-newton` controller.
+"""The projected Newton solver (vehicle/controllers/box_newton.py), the `nmpc` controller's.
 
 The solver's answers are checked against closed forms on small problems and against IPOPT
 on the NMPC's own problem; its direction kernel (common/kernels.py) on hand-made cases.
@@ -86,9 +86,9 @@ def test_newton_solves_the_nmpc_problem_as_ipopt_does_compiled_or_not():
     """Over 400 periods of the lateral 60 km/h run, each solve from IPOPT's own warm start: the
     decision variables agree within 1e-6 (measured: 7.3e-9 over 1500 periods, warm Hessian),
     through the compiled library (ctypes) and through CasADi's Functions alike."""
-    ipopt = NmpcController(FULL, 0.02)
-    newton = NmpcController(FULL, 0.02, solver="newton")
-    assert newton.name == "nmpc-newton" and newton.newton._lib is not None
+    ipopt = NmpcController(FULL, 0.02, solver="ipopt")
+    newton = NmpcController(FULL, 0.02)
+    assert newton.name == "nmpc" and newton.newton._lib is not None and ipopt.name == "nmpc-ipopt"
     slow = BoxNewton(newton.solver, newton.lbz, newton.ubz, lib=None, tol=newton.newton.tol)
     st = ipopt.init_state()
     H = H_slow = None
@@ -110,13 +110,14 @@ def test_newton_solves_the_nmpc_problem_as_ipopt_does_compiled_or_not():
     assert worst_paths < 1e-6, worst_paths
 
 
-def test_nmpc_newton_is_registered_and_drives_the_lane_change_as_ipopt_does():
+def test_nmpc_is_newton_and_drives_the_lane_change_as_ipopt_does():
     """The closed loop with every command applied: 6 s of the 60 km/h lane change (into the
     change). Measured (`wavedrive bench nmpc --newton`, the tables' 12 IPOPT runs): every table
     metric within 1.6e-8 of IPOPT's; here the trajectories within 1e-5 m / 1e-3 N."""
-    assert "nmpc-newton" in names() and make("nmpc-newton", FULL).name == "nmpc-newton"
+    assert {"nmpc", "nmpc-ipopt"} <= set(names()) and "nmpc-newton" not in names()
+    assert make("nmpc", FULL).newton is not None and make("nmpc-ipopt", FULL).newton is None
     runs = [simulate(S.lateral(60.0, duration=6.0), controller=c, params=FULL, record=True, hold_on_overrun=False)
-            for c in ("nmpc", "nmpc-newton")]
+            for c in ("nmpc-ipopt", "nmpc")]
     a, b = runs
     assert np.max(np.abs(a.traces["Y"] - b.traces["Y"])) < 1e-5
     assert np.max(np.abs(a.traces["F"] - b.traces["F"])) < 1e-3
@@ -142,9 +143,10 @@ def test_bench_nmpc_newton_pairs_each_ipopt_run_with_its_newton_run():
     from wavedrive.netem.studies.bench_nmpc import _key, jobs
 
     js = jobs(newton=True)
-    assert len(js) == 24 and {j["controller"] for j in js} == {"nmpc"}  # the 12 IPOPT runs, twice
+    assert len(js) == 24  # the tables' 12 NMPC runs, twice
     prev = [j for j in js if j["variant"] == "previous"]
     cur = [j for j in js if j["variant"] == "current"]
-    assert all("controller_options" not in j for j in prev)
-    assert all(j["controller_options"] == {"solver": "newton"} for j in cur)
+    assert {j["controller"] for j in prev} == {"nmpc-ipopt"} and {j["controller"] for j in cur} == {"nmpc"}
+    assert all("controller_options" not in j for j in js)
     assert sorted(_key(j) for j in prev) == sorted(_key(j) for j in cur)
+    assert len({_key(j) for j in js}) == 12

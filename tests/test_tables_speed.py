@@ -55,18 +55,19 @@ def test_labels_tell_the_runs_of_a_table_apart():
 
 
 def test_bench_nmpc_pairs_every_tables_nmpc_run_with_the_previous_options():
-    from wavedrive.netem.studies.bench_nmpc import jobs
+    from wavedrive.netem.studies.bench_nmpc import _key, jobs
     from wavedrive.vehicle.controllers.nmpc import IPOPT_OPTS, IPOPT_OPTS_V1, SQP_OPTS, SQP_OPTS_V1
 
     js = jobs()
     prev = [j for j in js if j["variant"] == "previous"]
     assert len(prev) == len(js) // 2 == 24  # (3 longitudinal + 3 lateral + 6 double lane changes) x 2 solvers
+    assert len({_key(j) for j in js}) == 24  # each run and solver once, in two variants
     for j in prev:
-        want = IPOPT_OPTS_V1 if j["controller"] == "nmpc" else SQP_OPTS_V1
+        want = IPOPT_OPTS_V1 if j["controller"] == "nmpc-ipopt" else SQP_OPTS_V1
         assert j["controller_options"] == {"solver_options": want}
     assert IPOPT_OPTS != IPOPT_OPTS_V1 and SQP_OPTS != SQP_OPTS_V1  # else the bench compares a thing with itself
     tried = jobs(quick=True, ipopt={"ipopt.tol": 1e-4})
-    cur = [j for j in tried if j["variant"] == "current" and j["controller"] == "nmpc"]
+    cur = [j for j in tried if j["variant"] == "current" and j["controller"] == "nmpc-ipopt"]
     assert cur and all(j["controller_options"]["solver_options"] == {**IPOPT_OPTS, "ipopt.tol": 1e-4} for j in cur)
     assert all(j["speed"] in (60.0, 100.0) for j in tried)
 
@@ -112,7 +113,7 @@ def test_the_tables_plan_has_no_repeated_simulation():
     from wavedrive.netem.studies.experiments import _plan, unique_runs
 
     jobs = _plan(False)
-    assert len(unique_runs(jobs)[1]) == len(jobs) == 388  # the paper's tables (372) and the plant table (16)
+    assert len(unique_runs(jobs)[1]) == len(jobs) == 376  # the paper's tables (360) and the plant table (16)
 
 
 def test_the_figure_parts_split_every_figure_run_once():

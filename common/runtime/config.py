@@ -148,7 +148,7 @@ class VehicleConfig(_Section):
 
 
 class ControllerConfig(_Section):
-    """``name``: tracking controller (``rbfn`` default; ``pid``, ``lqr``, ``mpc``, ``nmpc``, ``nmpc-sqp``, ``nmpc-newton``), or
+    """``name``: tracking controller (``rbfn`` default; ``pid``, ``lqr``, ``mpc``, ``nmpc``, ``nmpc-ipopt``, ``nmpc-sqp``), or
     ``direct``: direct teleoperation, the operator's commands straight to the actuators (both ends)."""
 
     name: str = "rbfn"

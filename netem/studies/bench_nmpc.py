@@ -1,19 +1,20 @@
 """`wavedrive bench nmpc`: the tables' NMPC runs with the solvers' previous options and the current ones.
 
-Every NMPC run of `wavedrive experiment tables` (``nmpc``: IPOPT, ``nmpc-sqp``: SQP;
-longitudinal and lateral at 15/60/120 km/h, the ISO 3888-1 double lane change at
-80/100/130 km/h in both conventions; ``--quick``: 60 and 100 km/h only) is run twice in
-this one invocation, on the same executor and so under the same load: with the
-options of `wavedrive.vehicle.controllers.nmpc` ``IPOPT_OPTS_V1`` / ``SQP_OPTS_V1`` and
-with the current ``IPOPT_OPTS`` / ``SQP_OPTS``. Per run it prints the controller's
+Every NMPC run of `wavedrive experiment tables` (longitudinal and lateral at 15/60/120
+km/h, the ISO 3888-1 double lane change at 80/100/130 km/h in both conventions;
+``--quick``: 60 and 100 km/h only; the tables solve them by projected Newton, ``nmpc``)
+is run with IPOPT (``nmpc-ipopt``) and with SQP (``nmpc-sqp``), each twice in this one
+invocation, on the same executor and so under the same load: with the options of
+`wavedrive.vehicle.controllers.nmpc` ``IPOPT_OPTS_V1`` / ``SQP_OPTS_V1`` and with the
+current ``IPOPT_OPTS`` / ``SQP_OPTS``. Per run it prints the controller's
 step time inside the simulator (the CPU time of each step, ``time.thread_time_ns``:
 median and p99 over the run, the table's t_E column comes from `bench controllers`
 instead) for both, and the largest change of any metric the tables print for that
 run, absolute and relative to the previous value. The summary line gives the solver's
 CPU time per step over all its runs, before and after, and the largest changes.
-``--newton`` instead pairs each IPOPT run (the current options) with the same run solved
-by projected Newton (`wavedrive.vehicle.controllers.box_newton`, the ``nmpc-newton``
-controller): the same problem, another solver.
+``--newton`` instead pairs each run solved by IPOPT (the current options) with the same
+run solved by projected Newton (`wavedrive.vehicle.controllers.box_newton`, the tables'
+``nmpc``): the same problem, another solver.
 
 The simulator's runs apply every command (``hold_on_overrun=False``), so each is a
 pure function of its seed and the options: a metric that moved, moved because of
@@ -47,43 +48,44 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="options merged onto IPOPT_OPTS for the 'current' runs (e.g. '{\"ipopt.tol\": 1e-4}')")
     p.add_argument("--sqp-options", default=None, metavar="JSON", help="the same for SQP_OPTS")
     p.add_argument("--newton", action="store_true",
-                   help="compare the IPOPT runs (current options) with the same runs solved by projected Newton "
-                        "(solver 'newton', the nmpc-newton controller) instead")
+                   help="compare the runs solved by IPOPT (current options) with the same runs solved by projected "
+                        "Newton (the tables' nmpc) instead")
     from wavedrive.netem.studies.executors import add_executor_argument
 
     add_executor_argument(p)
 
 
 def jobs(quick: bool = False, ipopt: dict | None = None, sqp: dict | None = None, newton: bool = False) -> list[dict]:
-    """The tables' NMPC jobs, each twice: ``variant`` "previous" (the V1 options) and "current"
-    (the current options, with ``ipopt`` / ``sqp`` merged onto them when given). ``newton``: the
-    IPOPT jobs only, "previous" with the current options and "current" solved by projected Newton."""
+    """The tables' NMPC jobs solved by IPOPT (``nmpc-ipopt``) and by SQP (``nmpc-sqp``), each twice:
+    ``variant`` "previous" (the V1 options) and "current" (the current options, with ``ipopt`` /
+    ``sqp`` merged onto them when given). ``newton``: "previous" solved by IPOPT with the current
+    options, "current" by projected Newton (the tables' own ``nmpc`` job)."""
     from wavedrive.netem.studies.experiments import _plan
     from wavedrive.vehicle.controllers.nmpc import IPOPT_OPTS, IPOPT_OPTS_V1, SQP_OPTS, SQP_OPTS_V1
 
     out = []
     for j in _plan(False):
-        if j.get("controller") not in ("nmpc", "nmpc-sqp") or j["table"] not in TABLE_METRICS:
+        if j.get("controller") != "nmpc" or j["table"] not in TABLE_METRICS:
             continue
         if quick and j["speed"] not in (60.0, 100.0):
             continue
         j = {**j, "figure": False}
         if newton:
-            if j["controller"] == "nmpc":
-                out.append({**j, "variant": "previous"})
-                out.append({**j, "variant": "current", "controller_options": {"solver": "newton"}})
+            out.append({**j, "controller": "nmpc-ipopt", "variant": "previous", "pair": "newton"})
+            out.append({**j, "variant": "current", "pair": "newton"})
             continue
-        old = IPOPT_OPTS_V1 if j["controller"] == "nmpc" else SQP_OPTS_V1
-        out.append({**j, "variant": "previous", "controller_options": {"solver_options": old}})
-        extra = ipopt if j["controller"] == "nmpc" else sqp
-        cur = {} if not extra else {"controller_options": {
-            "solver_options": {**(IPOPT_OPTS if j["controller"] == "nmpc" else SQP_OPTS), **extra}}}
-        out.append({**j, "variant": "current", **cur})
+        for c, old, cur, extra in (("nmpc-ipopt", IPOPT_OPTS_V1, IPOPT_OPTS, ipopt), ("nmpc-sqp", SQP_OPTS_V1, SQP_OPTS, sqp)):
+            jc = {**j, "controller": c, "pair": c}
+            out.append({**jc, "variant": "previous", "controller_options": {"solver_options": old}})
+            now = {} if not extra else {"controller_options": {"solver_options": {**cur, **extra}}}
+            out.append({**jc, "variant": "current", **now})
     return out
 
 
 def _key(job: dict) -> str:
-    return json.dumps({k: v for k, v in job.items() if k not in ("variant", "controller_options")}, sort_keys=True)
+    """What pairs two variants: the run and what is compared (``pair``), whatever solves each."""
+    return json.dumps({k: v for k, v in job.items() if k not in ("variant", "controller_options", "controller")},
+                      sort_keys=True)
 
 
 def compare(results: list[dict]) -> dict:
@@ -107,15 +109,14 @@ def compare(results: list[dict]) -> dict:
             if d > worst["abs"] or rel > worst["rel"]:
                 worst = {"metric": m, "abs": max(d, worst["abs"]), "rel": max(rel, worst["rel"])}
         rows.append({"table": j["table"], "kind": j["kind"], "convention": j.get("convention", ""),
-                     "speed": j["speed"], "controller": j["controller"], "steps": a["steps"],
+                     "speed": j["speed"], "controller": j["controller"], "pair": j.get("pair", j["controller"]),
+                     "steps": a["steps"],
                      "previous_ms": [a["metrics"]["tE_ms"], a["metrics"]["tE_p99_ms"]],
                      "current_ms": [b["metrics"]["tE_ms"], b["metrics"]["tE_p99_ms"]],
                      "previous_cpu_s": a["cpu_s"], "current_cpu_s": b["cpu_s"], "largest_change": worst})
     summary = {}
-    for c in ("nmpc", "nmpc-sqp"):
-        rs = [r for r in rows if r["controller"] == c]
-        if not rs:
-            continue
+    for c in dict.fromkeys(r["pair"] for r in rows):  # what was compared: a solver's options, or "newton"
+        rs = [r for r in rows if r["pair"] == c]
         steps = sum(r["steps"] for r in rs)
         summary[c] = {"runs": len(rs),
                       "previous_cpu_ms_per_period": 1e3 * sum(r["previous_cpu_s"] for r in rs) / steps,

@@ -67,8 +67,8 @@ REGISTRY: dict[str, str] = {
     "lqr": "wavedrive.vehicle.controllers.lqr:LqrController",
     "mpc": "wavedrive.vehicle.controllers.mpc:MpcController",
     "nmpc": "wavedrive.vehicle.controllers.nmpc:NmpcController",
+    "nmpc-ipopt": "wavedrive.vehicle.controllers.nmpc:NmpcIpoptController",
     "nmpc-sqp": "wavedrive.vehicle.controllers.nmpc:NmpcSqpController",
-    "nmpc-newton": "wavedrive.vehicle.controllers.nmpc:NmpcNewtonController",
 }
 
 

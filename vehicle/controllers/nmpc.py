@@ -1,4 +1,4 @@
-"""Nonlinear MPC baseline: N = 10, control horizon 2, CasADi + IPOPT (or SQP + qrqp).
+"""Nonlinear MPC baseline: N = 10, control horizon 2, CasADi; projected Newton (or IPOPT, or SQP + qrqp).
 
 Prediction model: the plant's own nonlinear single-track model (``common/plant.py``:
 longitudinal, lateral and yaw motion, Pacejka tyres per axle, rolling
@@ -20,11 +20,15 @@ model. The force is scaled to units of M g inside the NLP (conditioning). Contro
 are free and u_k = u_1 for k >= 1; single shooting (4 decision variables, box
 bounds at the actuator limits).
 
-Solvers: ``nmpc`` is IPOPT (MUMPS, exact Hessian by CasADi's AD, warm-started
+Solvers, all on the same problem and its compiled functions: ``nmpc`` (the default) is
+projected Newton for bounds (`box_newton.BoxNewton`: the problem has 4 decision variables and
+box bounds only; stopping at |z - P(z - ∇f)|∞ <= 1e-6, its Hessian carried from one period to
+the next); ``nmpc-ipopt`` is IPOPT (MUMPS, exact Hessian by CasADi's AD, warm-started
 from the previous solution and its bound multipliers, μ_init 1e-4 with the adaptive
 barrier update, tol 1e-6, at most 30 iterations); ``nmpc-sqp`` is CasADi's ``sqpmethod``
 with the ``qrqp`` active-set QP solver (exact Hessian, at most 10 SQP iterations),
-warm-started the same way. Both solve the same problem; the tables report both.
+warm-started the same way. ``wavedrive bench nmpc --newton`` runs the tables' NMPC runs with
+IPOPT and with Newton and prints the largest change of a table metric.
 ``IPOPT_OPTS`` / ``SQP_OPTS`` hold the options, ``IPOPT_OPTS_V1`` / ``SQP_OPTS_V1`` the
 previous ones; ``wavedrive bench nmpc`` runs every NMPC run of the tables with both
 and prints the step times and the largest change of a table metric (``--ipopt-options``
@@ -193,7 +197,7 @@ class NmpcController:
     name = "nmpc"
 
     def __init__(self, params: VehicleParams, dt: float = 0.02, N: int = 10, Nc: int = 2,
-                 pred_dt: float = 0.04, substeps: int = 2, solver: str = "ipopt",
+                 pred_dt: float = 0.04, substeps: int = 2, solver: str = "newton",
                  weights: LqrWeights | None = None, codegen: bool | None = None,
                  solver_options: dict | None = None) -> None:
         import casadi as ca
@@ -203,7 +207,7 @@ class NmpcController:
         if solver not in ("ipopt", "sqp", "newton"):
             raise ValueError(f"NMPC solver must be 'ipopt', 'sqp' or 'newton', got {solver!r}")
         self.p, self.dt, self.N, self.Nc, self.Ts, self.solver_name = params, dt, N, Nc, pred_dt, solver
-        if solver != "ipopt":
+        if solver != "newton":
             self.name = f"nmpc-{solver}"
         newton = solver == "newton"
         if newton:  # the IPOPT problem's functions (its compiled library, shared), solved by `BoxNewton`
@@ -320,7 +324,7 @@ def NmpcSqpController(params: VehicleParams, dt: float = 0.02, **kw) -> NmpcCont
     return NmpcController(params, dt, **kw)
 
 
-def NmpcNewtonController(params: VehicleParams, dt: float = 0.02, **kw) -> NmpcController:
-    """The same NMPC problem solved by projected Newton (`box_newton.BoxNewton`): bounds are its only constraints."""
-    kw.setdefault("solver", "newton")
+def NmpcIpoptController(params: VehicleParams, dt: float = 0.02, **kw) -> NmpcController:
+    """The same NMPC problem solved by IPOPT."""
+    kw.setdefault("solver", "ipopt")
     return NmpcController(params, dt, **kw)
