@@ -176,7 +176,7 @@ def test_the_tables_plant_axis_runs_the_tuned_designs_on_both_plants():
     from wavedrive.netem.studies import experiments, fair, plant_table
 
     full = plant_table.jobs(quick=False)
-    tuned = {k for k in fair.TUNED if k[1] != "nmpc"}  # NMPC: its 90 s runs cost 20-30 s each, left out
+    tuned = {k for k in fair.TUNED if k[1] != "nmpc"}  # NMPC: left out (plant_table's docstring says why)
     assert {(j["plant"], j["controller"]) for j in full} == tuned
     assert sorted({j["speed"] for j in full}) == list(fair.SPEEDS_KMH) and len(full) == 2 * len(tuned)
     assert [(j["plant"], j["speed"]) for j in plant_table.jobs(quick=True)] == [("ideal", 60.0), ("realistic", 60.0)]

@@ -91,10 +91,11 @@ SPACES = {
     "mpc": Space(("e1", "de1", "force_g"), ("m", "m/s", "-"), (0.05, 0.005, 0.05), (20.0, 2.0, 2.0)),
     "nmpc": Space(("e1", "de1", "force_g"), ("m", "m/s", "-"), (0.05, 0.005, 0.05), (20.0, 2.0, 2.0)),
 }
+SPACES["nmpc-ipopt"] = SPACES["nmpc-sqp"] = SPACES["nmpc"]  # the same problem and weights, another solver
 
 
 #: The designs `wavedrive experiment fair --out results/fair` found (results/fair/results.json, "best":
-#: 32 evaluations each, wave channel 2 = phi; NMPC: results/fair-nmpc, 12), by (plant, controller): what the tables' plant axis
+#: 32 evaluations each, wave channel 2 = phi; NMPC: results/fair-nmpc, the same), by (plant, controller): what the tables' plant axis
 #: (`wavedrive.netem.studies.plant_table`) and tests/test_baselines.py run. tests/test_fair.py holds them
 #: equal to the committed results, so a rerun of the study that moves them fails until they are updated.
 TUNED: dict[tuple[str, str], tuple[float, float, float]] = {
@@ -106,9 +107,9 @@ TUNED: dict[tuple[str, str], tuple[float, float, float]] = {
     ("realistic", "pid"): (47288.39060493629, 1561.768189812637, 8.743063535320035),
     ("realistic", "lqr"): (1.1483238008675665, 0.35456559939935, 0.26882108741625926),
     ("realistic", "mpc"): (1.1483238008675665, 0.35456559939935, 0.26882108741625926),
-    # `wavedrive experiment fair --out results/fair-nmpc --controllers nmpc --evals 12` (the smaller budget)
-    ("ideal", "nmpc"): (0.06950659434842843, 1.9155225657525585, 0.23307472892515965),
-    ("realistic", "nmpc"): (1.0, 0.1, 1.0),
+    # `wavedrive experiment fair --out results/fair-nmpc --controllers nmpc` (32 evaluations: MPC's points)
+    ("ideal", "nmpc"): (0.06249336183202439, 1.7736027693163914, 0.39230802440817014),
+    ("realistic", "nmpc"): (1.1483238008675665, 0.35456559939935, 0.26882108741625926),
 }
 
 
@@ -134,7 +135,7 @@ def today(controller: str) -> tuple[float, float, float]:
 
         g = load_gains("full")
         return g.kp_long, g.ki_long, g.kd_long
-    if controller in ("lqr", "mpc", "nmpc"):
+    if controller in ("lqr", "mpc", "nmpc", "nmpc-ipopt", "nmpc-sqp"):
         from wavedrive.vehicle.controllers.lqr import default_weights
 
         w = default_weights(p)

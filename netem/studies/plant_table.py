@@ -6,9 +6,11 @@ its tuned design for each plant (:data:`fair.TUNED`), on the ideal plant and on 
 speeds (15 and 60 km/h, 90 s, the disturbance at 30 s), seed :data:`fair.REPORT_SEED` (a draw the
 search never saw), wave channel 2 carrying :data:`fair.LATERAL` (φ: with r the realistic gyro's offset
 turns the car off its lane, which is not the longitudinal question). So its rows reproduce the fair
-study's report (results/fair/fair.md) from `experiment tables`' own runs. NMPC is not in it: the study
-tuned it with a smaller budget (README "A fair longitudinal comparison"), and a 90 s NMPC run costs
-20-30 s; the paper's table (``ad_vel_all``) keeps today's NMPC on the ideal plant.
+study's report (results/fair/fair.md) from `experiment tables`' own runs. NMPC is not in it: the same
+search found MPC's design for it on both plants (results/fair-nmpc, whose report has its rows), and its
+4 runs would add about 5 CPU-s to the tables (4500 periods each at the 0.3 ms a period of
+``ad_vel_all``'s NMPC runs, `experiment tables --profile`); the paper's table (``ad_vel_all``) keeps
+today's NMPC on the ideal plant.
 
 The jobs are plain dicts like every table's (`experiments.run_job` runs them); this module adds the
 table's jobs, their controller options and its Markdown, so `experiments.py` only calls it.
