@@ -266,7 +266,9 @@ def check_smoke_tables(out, log: list[str]) -> None:
     assert all(0 < r["cpu_s"] and r["span"][0] < r["span"][1] and r["worker"] > 0 for r in doc["runs"])
     if any(line.startswith("profile: ") for line in log):
         assert any(line.startswith("workers: 2 of 2 ran runs") for line in log), log
-    assert set(doc["bench_controllers"]) >= set(ALL)
+    from wavedrive.netem.studies.experiments import CONTROLLERS
+
+    assert set(doc["bench_controllers"]) == set(CONTROLLERS)  # what the tables simulate, timed
     assert doc["bench_controllers"]["rbfn"]["ratio_to_rbfn"] == 1.0
     assert len(list(out.glob("*.png"))) >= 4
     check_against_the_committed_summary(doc)

@@ -128,9 +128,18 @@ def compare(results: list[dict]) -> dict:
     return {"runs": rows, "summary": summary}
 
 
+def prepare_worker() -> None:
+    """Worker initializer: the tables' NMPC problem (IPOPT and Newton solve its library) and SQP's
+    (`experiments.prepare_nmpc`), then the simulator."""
+    from wavedrive.netem.studies.experiments import prepare_nmpc
+
+    prepare_nmpc(("nmpc", "nmpc-sqp"))
+    import wavedrive.netem.sim  # noqa: F401
+
+
 def run(args: argparse.Namespace) -> int:
     from wavedrive.netem.studies.executors import ExecutorSpecError, longest_first, parse_executor, run_study
-    from wavedrive.netem.studies.experiments import estimate_s, prepare_worker, run_job
+    from wavedrive.netem.studies.experiments import estimate_s, run_job
 
     try:
         spec = parse_executor(args.executor)

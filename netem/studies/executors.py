@@ -129,8 +129,8 @@ def open_executor(spec: ExecutorSpec, initializer: Callable[[], None] | None = N
 #: direct teleoperation 91 µs a period).
 SIM_PERIOD_US = 108.0
 #: The controller's share of a period [µs] (the runs above; NMPC: its median step in `wavedrive bench
-#: controllers --controllers nmpc,nmpc-ipopt,nmpc-sqp`, compiled to C: Newton 280-368, IPOPT 1471-1570,
-#: SQP 563-623 µs); direct teleoperation has no controller, wave channel or trajectory module.
+#: controllers --controllers nmpc,nmpc-ipopt,nmpc-sqp`, compiled to C: Newton 280-401, IPOPT 1471-1597,
+#: SQP 563-814 µs); direct teleoperation has no controller, wave channel or trajectory module.
 CONTROLLER_US = {"rbfn": 7.0, "pid": 1.0, "lqr": 3.0, "mpc": 114.0, "nmpc": 350.0, "nmpc-ipopt": 1500.0,
                  "nmpc-sqp": 600.0, "direct": -17.0}
 

@@ -73,12 +73,11 @@ import numpy as np
 from wavedrive.common.dlc_plan import CONVENTIONS
 from wavedrive.netem.studies import plant_table
 
+#: The tables' controllers, simulated and timed. NMPC is solved by projected Newton (``nmpc``); IPOPT
+#: and SQP solve the same problem (``nmpc-ipopt``, ``nmpc-sqp``) to the same closed loop (every table
+#: metric within 1.6e-8, `wavedrive bench nmpc --newton`), more slowly: `wavedrive bench controllers
+#: --controllers nmpc,nmpc-ipopt,nmpc-sqp` times the three.
 CONTROLLERS = ("rbfn", "pid", "lqr", "mpc", "nmpc")
-#: The controllers whose step the tables time (`bench_controllers.bench`): every simulated one, and
-#: the NMPC problem's other two solvers. Those give the same closed loop as ``nmpc`` (projected
-#: Newton) to 1.6e-8 of every table metric (`wavedrive bench nmpc --newton`), so the tables do not
-#: simulate them again: only their step time differs.
-BENCH_CONTROLLERS = CONTROLLERS + ("nmpc-ipopt", "nmpc-sqp")
 DLC_SPEEDS = (80.0, 100.0, 130.0)
 SEEDS3 = (0, 1, 2)
 REACTION_S = 0.2
@@ -332,7 +331,7 @@ def estimate_s(job: dict) -> float:
 
 #: The NMPC problems a worker prepares (`prepare_worker`): the full-size car's, the only preset the
 #: tables and the bench run NMPC on.
-NMPC_PROBLEMS = ("nmpc", "nmpc-sqp")  # nmpc-ipopt solves nmpc's library: the same problem and IPOPT options
+NMPC_PROBLEMS = ("nmpc",)
 
 
 def prepare_nmpc(names=NMPC_PROBLEMS, make=None) -> list[str]:
@@ -403,11 +402,11 @@ def _one_blas_thread(on: bool = True):
 
 def bench_estimate_s(steps: int) -> float:
     """The controller bench's expected wall time [s] (`bench_controllers.bench`): its recorded
-    40 s RBFN run, then ``steps`` steps of every controller it times (`BENCH_CONTROLLERS`, `executors.CONTROLLER_US`)."""
+    40 s RBFN run, then ``steps`` steps of every controller it times (`CONTROLLERS`, `executors.CONTROLLER_US`)."""
     from wavedrive.netem.studies.executors import CONTROLLER_US, run_cost
 
     return RUN_OVERHEAD_S + run_cost("rbfn", 40.0) * 1e-6 + steps * sum(
-        max(0.0, CONTROLLER_US[k]) for k in BENCH_CONTROLLERS) * 1e-6
+        max(0.0, CONTROLLER_US[k]) for k in CONTROLLERS) * 1e-6
 
 
 def run_key(job: dict) -> str:
@@ -451,7 +450,7 @@ def run_item(item: dict) -> dict:
         from wavedrive.netem.studies.bench_controllers import bench
 
         t0, m0 = time.perf_counter(), time.monotonic()
-        res = bench(steps=item["steps"], names=list(BENCH_CONTROLLERS))
+        res = bench(steps=item["steps"], names=list(CONTROLLERS))
         wall = time.perf_counter() - t0
         return {"bench": res, "wall_s": wall, "worker": os.getpid(), "span": [m0, m0 + wall]}
     if kind == "figures":
@@ -550,7 +549,7 @@ def run_all(quick: bool = False, workers: int = 2, log=print, bench_steps: int |
         from wavedrive.netem.studies.bench_controllers import bench
 
         tb = time.perf_counter()
-        bench_res = bench(steps=bench_n, names=list(BENCH_CONTROLLERS))
+        bench_res = bench(steps=bench_n, names=list(CONTROLLERS))
         bench_s = time.perf_counter() - tb
     else:
         log(f"simulations and the controller bench done in {sims_s:.0f} s (estimated {total_est:.0f} s)")
@@ -767,8 +766,8 @@ def render_tables(doc: dict) -> list[str]:
     L += ["## Controller step time (bench controllers)", "",
           "| Controller | median (µs) | p99 (µs) | ratio to RBFN (-) | paper (ms, MATLAB) |", "|---|---|---|---|---|"]
     bench_ = doc["bench_controllers"]
-    # In BENCH_CONTROLLERS' order: a summary written with sorted keys gives the same table as results.json.
-    order = BENCH_CONTROLLERS
+    # In CONTROLLERS' order: a summary written with sorted keys gives the same table as results.json.
+    order = CONTROLLERS
     for name in sorted(bench_, key=lambda n: (order.index(n) if n in order else len(order), n)):
         b = bench_[name]
         L.append(f"| {name} | {b['median_us']:.1f} | {b['p99_us']:.1f} | {b['ratio_to_rbfn']:.2f} | "
@@ -1130,9 +1129,8 @@ def notes(doc: dict) -> list[str]:
         L.append(f"- **Execution time** (`bench controllers`, median): PID {_f(us('pid'), 1)} µs, LQR "
                  f"{_f(us('lqr'), 1)} µs, RBFN {_f(us('rbfn'), 1)} µs, MPC {_f(us('mpc'), 1)} µs "
                  f"({_f(bench_.get('mpc', {}).get('ratio_to_rbfn'))}x the RBFN), NMPC "
-                 f"{_f((us('nmpc') or 0) / 1000, 2)} ms (projected Newton, the tables' runs), "
-                 f"{_f((us('nmpc-ipopt') or 0) / 1000, 2)} ms (IPOPT) and {_f((us('nmpc-sqp') or 0) / 1000, 2)} ms (SQP) "
-                 "on the same problem, "
+                 f"{_f((us('nmpc') or 0) / 1000, 2)} ms (projected Newton; IPOPT and SQP on the same problem: "
+                 "`wavedrive bench controllers --controllers nmpc,nmpc-ipopt,nmpc-sqp`), "
                  f"{_span(nm, 0)}x the RBFN; the paper (MATLAB): RBFN 0.03 ms, MPC about 2 ms, NMPC 40-75 ms. "
                  + (f"The p99 of {', '.join(tail)} exceeds the 20 ms period. " if tail else "")
                  + "The machine is shared, so the ratios move with its load (results.json).")

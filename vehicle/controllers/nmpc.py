@@ -46,8 +46,9 @@ is built over MX so that the C code stays small) and the solver calls the
 library; without a C compiler, or with ``codegen=False`` /
 ``WAVEDRIVE_NMPC_CODEGEN=0``, CasADi's virtual machine evaluates the same problem
 built over SX (``backend`` says which). Median step on the bench's inputs
-(``wavedrive bench controllers``, this project's 2-core machine): IPOPT ~5.2 ms
-in the VM, ~1.9 ms compiled; SQP ~2.5 ms and ~0.7 ms. Both backends drive the
+(``wavedrive bench controllers --controllers nmpc,nmpc-ipopt,nmpc-sqp``, this project's
+2-core machine; ``WAVEDRIVE_NMPC_CODEGEN=0`` for the VM): Newton 1.3 ms in the VM,
+0.28-0.40 ms compiled; IPOPT 3.6 ms and 1.5-1.6 ms; SQP 2.3 ms and 0.56-0.81 ms. Both backends drive the
 same closed loop to rounding (``tests/test_baselines.py``: ~5e-10 N in F,
 ~2e-15 m in Y over a 4 s lane change); the problem is the same.
 """

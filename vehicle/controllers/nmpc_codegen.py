@@ -54,8 +54,9 @@ def without_waiting():
     """Within: `library` raises `Busy` instead of waiting while another process compiles the same library.
 
     A worker that prepares several problems at once takes one that nobody is compiling
-    first (`wavedrive.netem.studies.experiments.prepare_worker`), so two workers on a cold
-    cache compile two problems at once instead of one after the other."""
+    first (`wavedrive.netem.studies.experiments.prepare_nmpc`; `wavedrive bench nmpc`'s workers
+    prepare two), so two workers on a cold cache compile two problems at once instead of one
+    after the other."""
     before = getattr(_no_wait, "active", False)
     _no_wait.active = True  # this thread only: another thread's controller still waits
     try:
