@@ -172,8 +172,8 @@ def run(args: argparse.Namespace) -> int:
         print("previous: IPOPT (IPOPT_OPTS); current: projected Newton (solver 'newton')")
     print(f"{'run':<34} {'step median / p99 (ms CPU)':>28} {'run CPU (s)':>15}  largest metric change")
     print(f"{'':<34} {'previous':>13} {'current':>14} {'prev':>7} {'now':>7}")
-    for r in sorted(out["runs"], key=lambda r: (r["controller"], r["table"], r["convention"], r["speed"])):
-        name = f"{r['controller']} {r['table']} {r['convention']} {r['speed']:g}".replace("  ", " ")
+    for r in sorted(out["runs"], key=lambda r: (r["pair"], r["table"], r["convention"], r["speed"])):
+        name = f"{r['pair']} {r['table']} {r['convention']} {r['speed']:g}".replace("  ", " ")
         w = r["largest_change"]
         ch = "none" if w["metric"] is None else f"{w['metric']} {w['abs']:.3g} ({100 * w['rel']:.3g} %)"
         print(f"{name:<34} {r['previous_ms'][0]:6.2f}/{r['previous_ms'][1]:6.2f} {r['current_ms'][0]:6.2f}/"

@@ -767,8 +767,7 @@ def render_tables(doc: dict) -> list[str]:
           "| Controller | median (µs) | p99 (µs) | ratio to RBFN (-) | paper (ms, MATLAB) |", "|---|---|---|---|---|"]
     bench_ = doc["bench_controllers"]
     # In CONTROLLERS' order: a summary written with sorted keys gives the same table as results.json.
-    order = CONTROLLERS
-    for name in sorted(bench_, key=lambda n: (order.index(n) if n in order else len(order), n)):
+    for name in sorted(bench_, key=lambda n: (CONTROLLERS.index(n) if n in CONTROLLERS else len(CONTROLLERS), n)):
         b = bench_[name]
         L.append(f"| {name} | {b['median_us']:.1f} | {b['p99_us']:.1f} | {b['ratio_to_rbfn']:.2f} | "
                  f"{_f(PAPER_TE_MS.get(name))} |")
