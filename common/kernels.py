@@ -656,7 +656,6 @@ def ekf_finite(x, P):
     return math.isfinite(s + t)
 
 
-
 # --------------------------------------------------------------------------- bound-constrained Newton
 @_inline
 def _cholesky_solve(A, b, n, out):

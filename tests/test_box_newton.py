@@ -57,7 +57,7 @@ def test_a_separable_quadratic_is_solved_to_its_clipped_minimiser(p):
     """min (z0 - p0)² + 4 (z1 - p1)² over [-1, 1]²: the minimiser is p clipped into the box."""
     solver = _nlpsol(lambda z, p: (z[0] - p[0]) ** 2 + 4 * (z[1] - p[1]) ** 2, 2, 2)
     bn = BoxNewton(solver, np.full(2, -1.0), np.full(2, 1.0), tol=1e-10)
-    z, it, ok = bn.solve(np.zeros(2), np.array(p))
+    z, it, ok, _, _ = bn.solve(np.zeros(2), np.array(p))
     assert ok and it <= 3, (it, ok)
     np.testing.assert_allclose(z, np.clip(p, -1.0, 1.0), atol=1e-10)
 
@@ -68,7 +68,7 @@ def test_a_nonconvex_problem_converges_to_ipopts_answer():
     solver = _nlpsol(lambda z, p: (p[0] - z[0]) ** 2 + 100 * (z[1] - z[0] ** 2) ** 2, 2, 1)
     lb, ub = np.array([-2.0, -2.0]), np.array([2.0, 0.5])
     bn = BoxNewton(solver, lb, ub, tol=1e-9, max_iter=200)
-    z, it, ok = bn.solve(np.array([0.0, 0.5]), np.array([1.0]))
+    z, it, ok, _, _ = bn.solve(np.array([0.0, 0.5]), np.array([1.0]))
     ref = np.asarray(solver(x0=[0.0, 0.5], p=1.0, lbx=lb, ubx=ub)["x"]).ravel()
     assert ok, (z, it)
     np.testing.assert_allclose(z, ref, atol=1e-6)
@@ -97,13 +97,11 @@ def test_newton_solves_the_nmpc_problem_as_ipopt_does_compiled_or_not():
         z0 = np.clip(st.z, ipopt.lbz, ipopt.ubz)
         st, _ = ipopt.step(st, ref, meas)
         p = ipopt._prm.copy()
-        z, _, ok = newton.newton.solve(z0, p, H)
-        H = newton.newton.H
+        z, _, ok, H, _ = newton.newton.solve(z0, p, H)
         assert ok, i
         worst = max(worst, float(np.max(np.abs(z - st.z))))
         if i % 10 == 0:  # the CasADi path is slow: every tenth period
-            zs, _, ok = slow.solve(z0, p, H_slow)
-            H_slow = slow.H
+            zs, _, ok, H_slow, _ = slow.solve(z0, p, H_slow)
             assert ok, i
             worst_paths = max(worst_paths, float(np.max(np.abs(zs - z))))
     assert worst < 1e-6, worst
@@ -112,7 +110,7 @@ def test_newton_solves_the_nmpc_problem_as_ipopt_does_compiled_or_not():
 
 def test_nmpc_is_newton_and_drives_the_lane_change_as_ipopt_does():
     """The closed loop with every command applied: 6 s of the 60 km/h lane change (into the
-    change). Measured (`wavedrive bench nmpc --newton`, the tables' 12 IPOPT runs): every table
+    change). Measured (`wavedrive bench nmpc --newton`, the tables' 12 NMPC runs): every table
     metric within 1.6e-8 of IPOPT's; here the trajectories within 1e-5 m / 1e-3 N."""
     assert {"nmpc", "nmpc-ipopt"} <= set(names()) and "nmpc-newton" not in names()
     assert make("nmpc", FULL).newton is not None and make("nmpc-ipopt", FULL).newton is None

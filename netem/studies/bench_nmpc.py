@@ -129,12 +129,11 @@ def compare(results: list[dict]) -> dict:
 
 
 def prepare_worker() -> None:
-    """Worker initializer: the tables' NMPC problem (IPOPT and Newton solve its library) and SQP's
-    (`experiments.prepare_nmpc`), then the simulator."""
-    from wavedrive.netem.studies.experiments import prepare_nmpc
+    """Worker initializer (`experiments.prepare_worker`): the tables' NMPC problem, whose library IPOPT
+    and Newton both solve, and SQP's."""
+    from wavedrive.netem.studies import experiments
 
-    prepare_nmpc(("nmpc", "nmpc-sqp"))
-    import wavedrive.netem.sim  # noqa: F401
+    experiments.prepare_worker(("nmpc", "nmpc-sqp"))
 
 
 def run(args: argparse.Namespace) -> int:

@@ -365,10 +365,10 @@ def prepare_nmpc(names=NMPC_PROBLEMS, make=None) -> list[str]:
     return ready
 
 
-def prepare_worker() -> None:
-    """Worker initializer: prepare the NMPC problems once per machine before the runs start
+def prepare_worker(problems=NMPC_PROBLEMS) -> None:
+    """Worker initializer: prepare the NMPC ``problems`` once per machine before the runs start
     (`prepare_nmpc`), so no run waits on the compiler; import the simulator."""
-    prepare_nmpc()
+    prepare_nmpc(problems)
     import wavedrive.netem.sim  # noqa: F401
 
 

@@ -30,6 +30,7 @@ from __future__ import annotations
 import ctypes
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -84,14 +85,26 @@ class CFunction:
             raise RuntimeError(f"{self.name} failed")
 
 
+class Solved(NamedTuple):
+    """What `BoxNewton.solve` found: the point, its Newton iterations, whether it converged, the
+    Hessian in use at the end (to start the next solve from) and the solve's time in the
+    problem's function evaluations [µs]."""
+
+    z: np.ndarray
+    iters: int
+    converged: bool
+    H: np.ndarray | None
+    eval_us: float
+
+
 class BoxNewton:
     """Projected Newton for min f(z) over the box [lb, ub] (see the module docstring).
 
     ``solver``: a CasADi nlpsol of the problem (its functions ``nlp_f``, ``nlp_grad_f``
     and ``nlp_hess_l``, whose inputs are (z, p[, σ_f, λ_g])); ``lib``: the compiled
     library of those functions, or None to call them as CasADi Functions.
-    `solve` returns (z, iterations, converged); ``eval_us``: the last solve's time in
-    the functions' evaluations.
+    `solve` returns a `Solved`; from one solve to the next the solver keeps only ``shifted``, its
+    count of directions whose Hessian block had to be shifted.
     """
 
     def __init__(self, solver, lb: np.ndarray, ub: np.ndarray, lib: Path | None = None, tol: float = 1e-6,
@@ -109,7 +122,6 @@ class BoxNewton:
         cols = np.repeat(np.arange(sp.size2()), np.diff(colind))
         self._rows, self._cols = rows, cols  # nonzero k of the upper triangle is H[rows[k], cols[k]]
         self.n_p = solver.get_function("nlp_f").size1_in(1)
-        self.eval_us = 0.0
         self._lib = None
         if lib is not None:
             cdll = ctypes.CDLL(str(lib))
@@ -174,8 +186,8 @@ class BoxNewton:
             self.shifted += 1
         return d
 
-    def solve(self, z0: np.ndarray, p: np.ndarray, H0: np.ndarray | None = None) -> tuple[np.ndarray, int, bool]:
-        """Minimise from z0 (clipped into the box) for parameters p: (z, Newton iterations, converged).
+    def solve(self, z0: np.ndarray, p: np.ndarray, H0: np.ndarray | None = None) -> Solved:
+        """Minimise from z0 (clipped into the box) for parameters p, from the Hessian H0 if given.
 
         The Hessian is computed at the first iterate and kept while its steps are taken
         whole and each shrinks the projected gradient tenfold at least; otherwise it is
@@ -227,6 +239,4 @@ class BoxNewton:
             if not moved > 1e-12:
                 converged = decreased  # no variable moves: the step is zero to rounding (or the search failed)
                 break
-        self.eval_us = ev / 1e3
-        self.H = H
-        return z, it, converged
+        return Solved(z, it, converged, H, ev / 1e3)

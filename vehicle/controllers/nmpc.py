@@ -297,8 +297,7 @@ class NmpcController:
         z0 = np.clip(state.z, self.lbz, self.ubz)
         lam = None
         if self.newton is not None:
-            z, state.iters, ok = self.newton.solve(z0, prm, state.H)
-            state.eval_us, state.H = self.newton.eval_us, self.newton.H
+            z, state.iters, ok, state.H, state.eval_us = self.newton.solve(z0, prm, state.H)
             state.status = "Solve_Succeeded" if ok else "Not_Converged"
         else:
             sol = self.solver(x0=z0, p=prm, lbx=self.lbz, ubx=self.ubz, lam_x0=state.lam_x)
